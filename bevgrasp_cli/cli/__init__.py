@@ -1,0 +1,1 @@
+"""The command line: thin commands that parse, read, call the library and write."""

@@ -1,0 +1,262 @@
+"""What every command shares: opening inputs, the frame loop, progress, errors, exit codes.
+
+Exit codes: 0 all fine; 1 some frame or object got no result (its record says why);
+2 unusable arguments or input.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
+
+import typer
+
+if TYPE_CHECKING:
+    from bevgrasp_cli.io.capture import Capture
+    from bevgrasp_cli.io.records import RecordWriter
+    from bevgrasp_cli.pipeline import PipelineConfig
+    from bevgrasp_cli.types import Detection, Frame
+
+EXIT_OK, EXIT_PARTIAL, EXIT_USAGE = 0, 1, 2
+
+
+def die(message: str, code: int = EXIT_USAGE) -> NoReturn:
+    """Print one line to stderr and exit with ``code``."""
+    sys.stderr.write(f"bevgrasp: error: {message}\n")
+    raise typer.Exit(code)
+
+
+def note(message: str) -> None:
+    """One line of information on stderr."""
+    sys.stderr.write(f"bevgrasp: {message}\n")
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn the project's own errors into one line and exit code 2; a closed pipe into a quiet exit."""
+    from bevgrasp_cli.errors import BevgraspError
+
+    try:
+        yield
+    except BevgraspError as err:
+        die(str(err))
+    except BrokenPipeError:
+        # The reader of our stdout went away (e.g. `| head`): stop quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        raise typer.Exit(EXIT_OK) from None
+
+
+def open_input(path: Path) -> Capture:
+    """Open a capture folder (MCAP and other layouts arrive with their readers)."""
+    from bevgrasp_cli.io.capture import open_capture
+
+    capture = open_capture(path)
+    for name in capture.unpaired:
+        note(f"{path}: frame {name} has a colour or a depth image but not both; skipped")
+    return capture
+
+
+def config_from(
+    *,
+    method: str = "fused",
+    resolution_m: float = 0.005,
+    plane_threshold_m: float = 0.005,
+    margin: float = 0.3,
+    near_m: float = 0.1,
+    far_m: float = 3.0,
+    gripper: Path | None = None,
+    seed: int = 0,
+) -> PipelineConfig:
+    """Build the pipeline configuration from command-line values."""
+    from bevgrasp_cli.io.gripper import read_gripper
+    from bevgrasp_cli.pipeline import PipelineConfig
+    from bevgrasp_cli.types import Gripper, Method
+
+    return PipelineConfig(
+        method=Method(method),
+        resolution_m=resolution_m,
+        plane_threshold_m=plane_threshold_m,
+        margin=margin,
+        near_m=near_m,
+        far_m=far_m,
+        gripper=Gripper() if gripper is None else read_gripper(gripper),
+        seed=seed,
+    )
+
+
+@dataclass
+class DetectionSource:
+    """Where a frame's detections come from: a detector, or records read from elsewhere."""
+
+    detector: str = "geometric"
+    given: dict[str, list[Detection]] | None = None
+    upstream_errors: dict[str, str] = field(default_factory=dict)
+    seed: int = 0
+
+    @classmethod
+    def from_options(cls, detector: str, detections: str | None, seed: int) -> DetectionSource:
+        """Read ``--detections`` (a file or ``-``) when given, else use ``detector``."""
+        if detections is None:
+            return cls(detector=detector, seed=seed)
+        from bevgrasp_cli.io.records import read_detections_path
+
+        given, errors = read_detections_path(detections)
+        return cls(detector="given", given=given, upstream_errors=errors, seed=seed)
+
+    def detect(self, frame: Frame) -> list[Detection] | str:
+        """The frame's detections, or the sentence saying why there are none."""
+        from dataclasses import replace
+
+        from bevgrasp_cli.detect import detect_geometric
+        from bevgrasp_cli.types import Failure
+
+        if self.given is not None:
+            if frame.name in self.upstream_errors:
+                return self.upstream_errors[frame.name]
+            return [replace(d, frame=frame.name) for d in self.given.get(frame.name, [])]
+        result = detect_geometric(frame, seed=self.seed)
+        if isinstance(result, Failure):
+            return result.reason
+        return result
+
+    def frame_names(self, capture: Capture) -> tuple[str, ...]:
+        """Frames to process: all of the capture's, or those the given detections name."""
+        if self.given is None:
+            return capture.names
+        wanted = set(self.given) | set(self.upstream_errors)
+        return tuple(n for n in capture.names if n in wanted)
+
+    def missing(self, capture: Capture) -> list[str]:
+        """Frames named by the given detections that the capture lacks."""
+        if self.given is None:
+            return []
+        have = set(capture.names)
+        return sorted(n for n in set(self.given) | set(self.upstream_errors) if n not in have)
+
+
+def run_frames(
+    capture: Capture,
+    names: tuple[str, ...],
+    writer: RecordWriter,
+    per_frame: Callable[[Frame], list[dict[str, Any]]],
+    *,
+    quiet: bool = False,
+    label: str = "frames",
+) -> int:
+    """Read each frame, call ``per_frame``, write its records; one bad frame costs only itself.
+
+    Returns:
+        The exit code: 0 when no record is an error record, else 1.
+    """
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from bevgrasp_cli.errors import ReaderError
+    from bevgrasp_cli.io.records import error_record
+
+    status = EXIT_OK
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=quiet or not console.is_terminal,
+        transient=True,
+    ) as progress:
+        task = progress.add_task(label, total=len(names))
+        for name in names:
+            try:
+                frame = capture.read(name)
+            except ReaderError as err:
+                records = [error_record(name, str(err))]
+            else:
+                records = per_frame(frame)
+            for rec in records:
+                if "error" in rec:
+                    status = EXIT_PARTIAL
+                writer.write(rec)
+            writer.flush()
+            progress.advance(task)
+    return status
+
+
+# Options shared by the stage commands (typer Annotated aliases).
+from typing import Annotated  # noqa: E402
+
+InputArg = Annotated[
+    Path, typer.Argument(help="A capture folder (camera.json, color/, depth/).", show_default=False)
+]
+OutOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--out", "-o", help="Write records to FILE (whole or not at all) instead of stdout."
+    ),
+]
+DetectorOpt = Annotated[
+    str,
+    typer.Option(
+        "--detector",
+        help="Detector to run when --detections is not given. 'geometric': objects standing "
+        "clear of the table plane.",
+    ),
+]
+DetectionsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--detections",
+        help="Detection records (JSON Lines) to use instead of running a detector; '-' reads stdin.",
+    ),
+]
+MethodOpt = Annotated[
+    str,
+    typer.Option(
+        "--method",
+        help="Footprint method: 'fused' (hole minus its occlusion shadow; the most accurate), "
+        "'positive' (the object's own points), 'negative' (the paper's hole, as published).",
+    ),
+]
+ResolutionOpt = Annotated[
+    float, typer.Option("--resolution", help="BEV cell size δ in metres.", min=0.0005, max=0.05)
+]
+ThresholdOpt = Annotated[
+    float,
+    typer.Option(
+        "--plane-threshold", help="RANSAC inlier distance in metres.", min=0.0005, max=0.05
+    ),
+]
+MarginOpt = Annotated[
+    float,
+    typer.Option(
+        "--margin", help="Widen each box by this fraction of its size on every side.", min=0, max=3
+    ),
+]
+NearOpt = Annotated[float, typer.Option("--near", help="Nearest depth kept, metres.", min=0)]
+FarOpt = Annotated[float, typer.Option("--far", help="Farthest depth kept, metres.", min=0)]
+GripperOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--gripper",
+        help="Gripper JSON (max_opening_m, finger_depth_m, finger_width_m, clearance_m); "
+        "default: the simulated gripper.",
+    ),
+]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the RANSAC sampling.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+
+DETECTORS = ("geometric",)
+METHODS = ("fused", "positive", "negative")
+
+
+def check_choice(value: str, choices: tuple[str, ...], option: str) -> str:
+    """Return ``value`` if it is one of ``choices``, else exit 2 saying what is allowed."""
+    if value not in choices:
+        die(f"{option} must be one of {', '.join(choices)}; got {value!r}")
+    return value
