@@ -30,6 +30,7 @@ from bevgrasp_cli.transforms import transform_points
 from bevgrasp_cli.types import Failure, Intrinsics, Method, Plane
 
 _PAD_CELLS = 2
+_NEIGHBOURS = np.array([(du, dv) for dv in (-1, 0, 1) for du in (-1, 0, 1)])
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,10 +80,10 @@ def plane_frame(plane: Plane, x_hint_camera: np.ndarray) -> np.ndarray:
 
 
 def _rasterise(rows: int, cols: int, row: np.ndarray, col: np.ndarray) -> np.ndarray:
-    grid = np.zeros((rows, cols), dtype=np.uint8)
+    grid = np.zeros(rows * cols, dtype=np.uint8)
     ok = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
-    grid[row[ok], col[ok]] = 1
-    return grid
+    grid[(row * cols + col)[ok]] = 1
+    return grid.reshape(rows, cols)
 
 
 def _close(grid: np.ndarray) -> np.ndarray:
@@ -116,11 +117,10 @@ def bev_grid(
     """
     if resolution_m <= 0:
         raise PipelineError(f"resolution_m must be positive, got {resolution_m}")
-    lo = table_xy_m.min(axis=0)
-    hi = table_xy_m.max(axis=0)
-    if object_xy_m.size:
-        lo = np.minimum(lo, object_xy_m.min(axis=0))
-        hi = np.maximum(hi, object_xy_m.max(axis=0))
+    # Column by column: numpy's axis-0 reduction over (N, 2) is slow.
+    both = (table_xy_m, object_xy_m) if object_xy_m.size else (table_xy_m,)
+    lo = np.array([min(float(a[:, k].min()) for a in both) for k in (0, 1)])
+    hi = np.array([max(float(a[:, k].max()) for a in both) for k in (0, 1)])
     lo = lo - _PAD_CELLS * resolution_m
     hi = hi + _PAD_CELLS * resolution_m
     cols, rows = (np.ceil((hi - lo) / resolution_m).astype(int) + 1).tolist()
@@ -143,71 +143,116 @@ def bev_grid(
     return BevGrid(table, objects, lo, resolution_m, T_camera_plane)
 
 
-def holes(grid: BevGrid) -> tuple[np.ndarray, int]:
-    """Label the enclosed zero components of the closed table grid (the negative spaces).
+def holes(grid: BevGrid, *, enclosed_only: bool = True) -> tuple[np.ndarray, int]:
+    """Label the zero components of the closed table grid (the negative spaces).
+
+    Args:
+        grid: The BEV grid.
+        enclosed_only: Drop the components that touch the grid border (the paper's rule:
+            a hole is enclosed by table). With False every empty component is labelled.
 
     Returns:
-        ``(labels, count)``: (rows, cols) int32 labels, 0 for table or for empty cells connected
-        to the grid border (no data, not a hole), 1..count for the holes.
+        ``(labels, count)``: (rows, cols) int32 labels, 0 for table (and for dropped
+        components), 1..count for the holes.
     """
     import cv2
 
     free = (grid.table == 0).astype(np.uint8)
     n, labels = cv2.connectedComponents(free, connectivity=4)
-    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-    remap = np.arange(n, dtype=np.int32)
-    remap[0] = 0
-    remap[border] = 0
-    keep = np.flatnonzero(remap)
-    remap[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
-    return remap[labels], int(keep.size)
+    inner = np.ones(n, dtype=bool)
+    inner[0] = False
+    if enclosed_only:
+        for edge in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
+            inner[edge] = False
+    remap = np.zeros(n, dtype=np.int32)
+    count = int(inner.sum())
+    remap[inner] = np.arange(1, count + 1, dtype=np.int32)
+    return remap[labels], count
 
 
-def negative_footprint(grid: BevGrid) -> np.ndarray | Failure:
-    """The paper's negative space: the hole holding most of the object's own cells.
+def negative_footprint(
+    grid: BevGrid, blob: np.ndarray | None = None, *, enclosed_only: bool = True
+) -> np.ndarray | Failure:
+    """The negative space of the object: the hole that holds most of its own cells.
+
+    Args:
+        grid: The BEV grid.
+        blob: (rows, cols) bool cells of the object's own points (:func:`object_blob`);
+            default: every object cell of the grid.
+        enclosed_only: Only holes enclosed by table count (the paper's method).
 
     Returns:
-        (rows, cols) bool mask, or a :class:`Failure` when no hole is enclosed by table.
+        (rows, cols) bool mask, or a :class:`Failure` when there is no such hole.
     """
-    labels, count = holes(grid)
+    labels, count = holes(grid, enclosed_only=enclosed_only)
     if count == 0:
         return Failure("no negative space: the object's hole is not enclosed by table points")
-    votes = np.bincount(labels[grid.objects > 0], minlength=count + 1)
+    own = grid.objects > 0 if blob is None else dilate(blob)
+    votes = np.bincount(labels[own], minlength=count + 1)
     votes[0] = 0
     if votes.max() > 0:
         best = int(np.argmax(votes))
-    else:  # no object points in any hole: take the largest hole
+    else:  # no object cell touches a hole: take the largest hole
         sizes = np.bincount(labels.ravel(), minlength=count + 1)
         sizes[0] = 0
         best = int(np.argmax(sizes))
     return labels == best
 
 
-def positive_footprint(grid: BevGrid, hole: np.ndarray | None = None) -> np.ndarray | Failure:
-    """The object's own points projected onto the table and closed (3×3).
+def positive_footprint(grid: BevGrid) -> np.ndarray | Failure:
+    """The object cells closed (3×3), largest 8-connected blob: (rows, cols) bool or Failure."""
+    import cv2
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(_close(grid.objects), connectivity=8)
+    if n <= 1:
+        return Failure("no object points above the table inside the box")
+    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+
+def object_blob(
+    grid: BevGrid,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    uv: np.ndarray,
+    tight_xyxy: tuple[int, int, int, int],
+) -> np.ndarray | Failure:
+    """The object's own blob of cells: of the closed object-cell blobs, the one whose points
+    fill the detection box best (IoU of their pixel bounding box with it). A neighbour that
+    reaches into the box is a smaller, worse-fitting blob.
 
     Args:
         grid: The BEV grid.
-        hole: When given, the object's negative space: the result is then every blob of
-            object cells that touches it (the object's own blob, whole). Without it, the
-            largest blob.
+        rows: (M,) grid rows of the object points (points above the table in the box).
+        cols: (M,) grid columns of the same points.
+        uv: (M, 2) their pixel coordinates.
+        tight_xyxy: The detection box, pixels, x1/y1 exclusive.
 
     Returns:
         (rows, cols) bool mask, or a :class:`Failure` when there are no object cells.
     """
     import cv2
 
-    closed = _close(grid.objects)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
+    n, labels = cv2.connectedComponents(_close(grid.objects), connectivity=8)
     if n <= 1:
         return Failure("no object points above the table inside the box")
-    if hole is not None:
-        touching = np.zeros(n, dtype=bool)
-        touching[labels[dilate(hole)]] = True
-        touching[0] = False
-        if touching.any():
-            return touching[labels]
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if n == 2:
+        return labels == 1
+    at = labels[rows, cols]
+    x0, y0, x1, y1 = tight_xyxy
+    box_area = float((x1 - x0) * (y1 - y0))
+    best, best_iou = 1, -1.0
+    for k in range(1, n):
+        pix = uv[at == k]
+        if len(pix) == 0:
+            continue
+        bx0, by0 = pix.min(axis=0)
+        bx1, by1 = pix.max(axis=0) + 1
+        iw = max(0.0, min(x1, bx1) - max(x0, bx0))
+        ih = max(0.0, min(y1, by1) - max(y0, by0))
+        inter = iw * ih
+        iou = inter / (box_area + (bx1 - bx0) * (by1 - by0) - inter)
+        if iou > best_iou:
+            best, best_iou = k, iou
     return labels == best
 
 
@@ -265,14 +310,11 @@ def _depth_near(depth_m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     out[inside] = depth_m[px[inside, 1], px[inside, 0]]
     missing = np.flatnonzero(inside & (out <= 0))
     if missing.size:
-        best = np.full(missing.size, np.inf)
-        for dv in (-1, 0, 1):
-            for du in (-1, 0, 1):
-                v = np.clip(px[missing, 1] + dv, 0, h - 1)
-                u = np.clip(px[missing, 0] + du, 0, w - 1)
-                d = depth_m[v, u]
-                best = np.where(d > 0, np.minimum(best, d), best)
-        out[missing] = np.where(np.isfinite(best), best, 0.0)
+        v = np.clip(px[missing, 1, None] + _NEIGHBOURS[:, 1], 0, h - 1)
+        u = np.clip(px[missing, 0, None] + _NEIGHBOURS[:, 0], 0, w - 1)
+        near = depth_m[v, u]
+        near = np.where(near > 0, near, np.inf).min(axis=1)
+        out[missing] = np.where(np.isfinite(near), near, 0.0)
     return out
 
 
@@ -301,8 +343,7 @@ def fused_footprint(
     Args:
         grid: The BEV grid.
         hole: (rows, cols) bool negative space of the object.
-        blob: (rows, cols) bool cells of the object's own points (:func:`positive_footprint`
-            with the hole).
+        blob: (rows, cols) bool cells of the object's own points (:func:`object_blob`).
         tight_xyxy: Detection box, pixels, x1/y1 exclusive.
         depth_m: (H, W) float32 depth image of the frame, metres, 0 = no reading.
         intrinsics: Its intrinsics.
@@ -311,7 +352,8 @@ def fused_footprint(
         noise_m: Depth noise allowance, metres.
 
     Returns:
-        (rows, cols) float32 coverage of the footprint (its largest 8-connected part): 1 for
+        (rows, cols) float32 coverage of the footprint (its 8-connected part that holds most of
+        the blob): 1 for
         hole cells, 0.5 for rim cells shared with table points, 0 outside; or a
         :class:`Failure`.
     """
@@ -343,7 +385,14 @@ def fused_footprint(
     n, labels, stats, _ = cv2.connectedComponentsWithStats(footprint, connectivity=8)
     if n <= 1:
         return Failure("the object's hole is all occlusion shadow: no footprint left")
-    # Unread pixels leave stray cells in the shadow: keep the main component.
-    main = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    # Unread pixels leave stray cells in the shadow, and a neighbour's footprint may share the
+    # hole: keep the component that holds most of the object's own cells.
+    votes = np.bincount(labels[blob], minlength=n)
+    votes[0] = 0
+    main = labels == (
+        int(np.argmax(votes))
+        if votes.max() > 0
+        else 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    )
     # A rim cell holds table points too: the object's edge crosses it, covering half on average.
     return np.where(main, np.where(grid.table > 0, 0.5, 1.0), 0.0).astype(np.float32)

@@ -54,7 +54,11 @@ def pixel_rays(intrinsics: Intrinsics) -> np.ndarray:
         import cv2
 
         pix = np.stack([u.ravel(), v.ravel()], axis=-1).reshape(-1, 1, 2)
-        und = cv2.undistortPoints(pix, np.asarray(intrinsics.K), np.asarray(dist, np.float64))
+        # The default 5 iterations leave ~0.02 px of error on strong distortion: iterate on.
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+        und = cv2.undistortPointsIter(
+            pix, np.asarray(intrinsics.K), np.asarray(dist, np.float64), None, None, criteria
+        )
         rays = und.reshape(h, w, 2).astype(np.float32)
     if len(_RAY_CACHE) > 8:
         _RAY_CACHE.clear()

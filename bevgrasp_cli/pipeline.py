@@ -163,22 +163,24 @@ def grasp_object(
     obj_height = height[above]
 
     coverage = None
-    # The object's own blob of points: the one touching its hole (or the largest).
-    if config.method is Method.POSITIVE:
-        hole: np.ndarray | Failure | None = None
-        blob = bev.positive_footprint(grid)
-    else:
-        hole = bev.negative_footprint(grid)
-        if isinstance(hole, Failure):
-            return fail(hole.reason, crop=crop, plane=plane, object_points=above, grid=grid)
-        blob = bev.positive_footprint(grid, hole)
+    # The object's own blob of points (not a neighbour's reaching into the box), its hole.
+    blob = bev.object_blob(grid, obj_row, obj_col, crop.uv[above], crop.tight_xyxy)
     if isinstance(blob, Failure):
         return fail(blob.reason, crop=crop, plane=plane, object_points=above, grid=grid)
+    hole: np.ndarray | Failure | None = None
+    if config.method is not Method.POSITIVE:
+        hole = bev.negative_footprint(grid, blob)
+        if isinstance(hole, Failure) and config.method is Method.FUSED:
+            # A neighbour's shadow can open the hole to the crop's edge; the fused method
+            # only keeps cells seen through the box, so an open hole will do.
+            hole = bev.negative_footprint(grid, blob, enclosed_only=False)
+        if isinstance(hole, Failure):
+            return fail(hole.reason, crop=crop, plane=plane, object_points=above, grid=grid)
     in_region = blob[obj_row, obj_col]
     object_height_m = pose.quantile(obj_height[in_region], _HEIGHT_PERCENTILE / 100.0)
 
     if config.method is Method.FUSED:
-        assert hole is not None
+        assert isinstance(hole, np.ndarray)
         fused: np.ndarray | Failure = bev.fused_footprint(
             grid,
             hole,
@@ -195,7 +197,7 @@ def grasp_object(
             coverage = fused
             mask = fused > 0
     elif config.method is Method.NEGATIVE:
-        assert hole is not None
+        assert isinstance(hole, np.ndarray)
         mask = hole
     else:
         mask = blob

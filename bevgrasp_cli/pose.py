@@ -126,9 +126,9 @@ def footprint_shape(
         cov = d.T @ d / len(d)
         theta, lam1, lam2 = _principal_axis(cov[0, 0], cov[1, 1], cov[0, 1])
         if lam2 > _ISOTROPIC_RATIO * lam1:
-            pts = top_xy_m.astype(np.float32)
-            (_, _), (w, h), angle_deg = cv2.minAreaRect(pts)
-            hull_area = cv2.contourArea(cv2.convexHull(pts))
+            hull = cv2.convexHull(top_xy_m.astype(np.float32))
+            (_, _), (w, h), angle_deg = cv2.minAreaRect(hull)
+            hull_area = cv2.contourArea(hull)
             if w * h > 0 and hull_area / (w * h) >= _SQUARE_FILL:
                 kind = ShapeKind.SQUARE
                 theta = float(np.radians(angle_deg))

@@ -18,7 +18,7 @@ from bevgrasp_cli.errors import PipelineError
 from bevgrasp_cli.types import Failure, Plane
 
 _MIN_TABLE_POINTS = 30
-_REFINE_POINTS = 2048
+_REFINE_POINTS = 1024
 
 
 @functools.lru_cache(maxsize=16)
@@ -61,8 +61,8 @@ def segment_table(
     normal_prior: np.ndarray | None = None,
     threshold_m: float = 0.005,
     max_tilt_deg: float = 15.0,
-    hypotheses: int = 96,
-    sample_size: int = 1024,
+    hypotheses: int = 64,
+    sample_size: int = 512,
     min_inlier_fraction: float = 0.2,
     seed: int = 0,
 ) -> Plane | Failure:
