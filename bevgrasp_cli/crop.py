@@ -54,7 +54,7 @@ def frustum_crop(
     intrinsics: Intrinsics,
     bbox_xyxy: tuple[int, int, int, int],
     *,
-    margin: float = 0.3,
+    margin: float = 0.2,
     min_margin_px: int = 12,
     near_m: float = 0.1,
     far_m: float = 3.0,

@@ -1,34 +1,59 @@
-"""The geometric detector: pixels clearly above the table plane → connected components → boxes.
+"""The geometric detector: what stands clear of the table plane, clustered from above.
 
-It needs no learned model. The table plane of the whole frame is found by the same RANSAC as
-the per-object one, scored on a regular subsample of the image; with ``T_base_camera`` the
-hypotheses must agree with the base z axis. A component becomes a detection when it is large
-enough, not most of the image, and stands on the table: table pixels surround it.
+It needs no learned model, so it works on data nothing was trained on. Steps:
+
+1. The support plane of the whole frame: RANSAC on a regular subsample of the image (with
+   ``T_base_camera``, hypotheses must agree with the base z axis). When a floor is in view it
+   is often the largest plane: further planes parallel to the first are searched, and the one
+   nearest the camera that still holds a good share of the image (a table, a desk) wins.
+2. Pixels clearly above that plane (hysteresis: seeds ``min_height_m`` above it, grown into
+   pixels a third as high, so that boxes reach down to the objects' bases).
+3. Those points clustered in a bird's-eye-view grid of the plane: objects that overlap in the
+   image but stand apart on the table are told apart; objects that touch come out as one.
+4. A cluster becomes a detection when it is large enough, not most of the image, and stands on
+   the table (table pixels make up most of a ring around its box).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from bevgrasp_cli.camera import points_from_depth
+from bevgrasp_cli.camera import pixel_rays, points_from_depth
 from bevgrasp_cli.crop import widen_box
 from bevgrasp_cli.segment import segment_table, table_normal_camera
 from bevgrasp_cli.types import Detection, Failure, Frame, Plane
 
 GEOMETRIC_CLASS = "object"
+_MAX_GRID_CELLS = 2_000_000
 
 
 def frame_table_plane(
-    frame: Frame, *, threshold_m: float = 0.008, stride_px: int = 4, seed: int = 0
+    frame: Frame,
+    *,
+    threshold_m: float = 0.008,
+    stride_px: int = 4,
+    min_share: float = 0.08,
+    max_planes: int = 3,
+    seed: int = 0,
 ) -> Plane | Failure:
-    """The dominant table plane of a whole frame (camera frame, normal towards the camera)."""
+    """The plane the objects stand on, in the camera frame (normal towards the camera).
+
+    Args:
+        frame: The frame.
+        threshold_m: RANSAC inlier distance.
+        stride_px: Subsampling of the image for the fit.
+        min_share: Least share of the subsampled points a plane must hold.
+        max_planes: How many parallel planes to look for.
+        seed: RANSAC seed.
+    """
     d = frame.depth_m[::stride_px, ::stride_px]
     vv, uu = np.nonzero(d > 0)
     if vv.size == 0:
         return Failure("no table in view: the depth image has no readings")
     pts = points_from_depth(frame.depth_m, frame.intrinsics, vv * stride_px, uu * stride_px)
+    pts = pts.astype(np.float64)
     prior = None if frame.T_base_camera is None else table_normal_camera(frame.T_base_camera)
-    return segment_table(
+    first = segment_table(
         pts,
         normal_prior=prior,
         threshold_m=threshold_m,
@@ -37,6 +62,28 @@ def frame_table_plane(
         min_inlier_fraction=0.1,
         seed=seed,
     )
+    if isinstance(first, Failure):
+        return first
+    found = [first]
+    rest = pts
+    for _ in range(max_planes - 1):
+        rest = rest[np.abs(found[-1].signed_distance_m(rest)) > 3 * threshold_m]
+        if rest.shape[0] < min_share * pts.shape[0]:
+            break
+        more = segment_table(
+            rest,
+            normal_prior=first.normal,
+            threshold_m=threshold_m,
+            max_tilt_deg=10.0,
+            hypotheses=256,
+            sample_size=2048,
+            min_inlier_fraction=min_share * pts.shape[0] / rest.shape[0],
+            seed=seed + 1,
+        )
+        if isinstance(more, Failure) or more.inlier_count < min_share * pts.shape[0]:
+            break
+        found.append(more)
+    return min(found, key=lambda p: p.d)
 
 
 def detect_geometric(
@@ -44,74 +91,100 @@ def detect_geometric(
     *,
     min_height_m: float = 0.012,
     max_height_m: float = 0.5,
+    resolution_m: float = 0.005,
     min_area_px: int = 150,
     max_area_fraction: float = 0.4,
     min_table_ring: float = 0.3,
+    min_score: float = 0.2,
     seed: int = 0,
 ) -> list[Detection] | Failure:
     """Detect objects standing on the table.
 
     Args:
         frame: The RGB-D frame.
-        min_height_m: Pixels at least this far above the table are object pixels.
+        min_height_m: Pixels at least this far above the table seed object pixels.
         max_height_m: Pixels farther above the table than this are ignored (people, walls).
-        min_area_px: Smallest component kept, pixels.
-        max_area_fraction: Largest component kept, as a fraction of the image.
-        min_table_ring: Least share of table pixels in a ring around the box.
+        resolution_m: Cell size of the clustering grid on the table.
+        min_area_px: Smallest object kept, pixels.
+        max_area_fraction: Largest box kept, as a fraction of the image.
+        min_table_ring: Least share of table among the free pixels of a ring around the box.
+        min_score: Least score kept.
         seed: RANSAC seed.
 
     Returns:
-        Detections in image order (top to bottom, left to right) with class ``"object"`` and a
-        score that grows with the share of the component standing well clear of the table,
-        or a :class:`Failure` when there is no table in view.
+        Detections in image order (top to bottom, left to right) with class ``"object"`` and as
+        score the share of the object's pixels standing more than ``2·min_height_m`` clear of
+        the table; or a :class:`Failure` when there is no table in view.
     """
     import cv2
+
+    from bevgrasp_cli.bev import plane_frame
+    from bevgrasp_cli.transforms import invert_transform, transform_points
 
     plane = frame_table_plane(frame, seed=seed)
     if isinstance(plane, Failure):
         return plane
     h, w = frame.depth_m.shape
     valid = frame.depth_m > 0
-    vv, uu = np.nonzero(valid)
-    pts = points_from_depth(frame.depth_m, frame.intrinsics, vv, uu)
-    height = np.zeros((h, w), dtype=np.float32)
-    height[vv, uu] = plane.signed_distance_m(pts.astype(np.float64))
+    # Height above the plane of every pixel: n·(z·r) + d with r its ray (x/z, y/z, 1).
+    rays = pixel_rays(frame.intrinsics)
+    n = plane.normal.astype(np.float32)
+    along = rays[..., 0] * n[0] + rays[..., 1] * n[1] + n[2]
+    height = np.where(valid, frame.depth_m * along + np.float32(plane.d), np.float32(0.0))
     below_max = valid & (height < max_height_m)
     seeds = (below_max & (height > min_height_m)).astype(np.uint8)
     seeds = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    table = valid & (np.abs(height) < min_height_m / 2)
-    # Hysteresis: grow the clearly-raised seeds into pixels just above the table, so that a
-    # box reaches down to the object's base.
     low = (below_max & (height > min_height_m / 3)).astype(np.uint8)
     n_low, low_labels = cv2.connectedComponents(low, connectivity=8)
     seeded = np.zeros(n_low, dtype=bool)
-    seeded[np.unique(low_labels[seeds > 0])] = True
+    seeded[low_labels[seeds > 0]] = True
     seeded[0] = False
-    above = seeded[low_labels].astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    above = seeded[low_labels]
+    table = valid & (np.abs(height) < min_height_m / 2)
+
+    vv, uu = np.nonzero(above)
+    if vv.size == 0:
+        return []
+    pts = points_from_depth(frame.depth_m, frame.intrinsics, vv, uu).astype(np.float64)
+    x_hint = (
+        np.array([1.0, 0.0, 0.0]) if frame.T_base_camera is None else frame.T_base_camera[0, :3]
+    )
+    xy = transform_points(invert_transform(plane_frame(plane, x_hint)), pts)[:, :2]
+    lo = np.array([xy[:, 0].min(), xy[:, 1].min()])
+    cells = np.floor((xy - lo) / resolution_m).astype(np.int64)
+    cols, rows = int(cells[:, 0].max()) + 1, int(cells[:, 1].max()) + 1
+    if rows * cols > _MAX_GRID_CELLS:  # far-flung points: cluster on a coarser grid
+        scale = int(np.ceil(np.sqrt(rows * cols / _MAX_GRID_CELLS)))
+        cells //= scale
+        cols, rows = int(cells[:, 0].max()) + 1, int(cells[:, 1].max()) + 1
+    grid = np.zeros((rows, cols), dtype=np.uint8)
+    grid[cells[:, 1], cells[:, 0]] = 1
+    _, labels = cv2.connectedComponents(grid, connectivity=8)
+    at = labels[cells[:, 1], cells[:, 0]]
+    counts = np.bincount(at)
+    tall = np.bincount(at, weights=(height[vv, uu] > 2 * min_height_m).astype(np.float64))
+
     found: list[tuple[int, int, int, int, float]] = []
-    for i in range(1, n):
-        x, y, bw, bh, area = (int(v) for v in stats[i])
-        if area < min_area_px or area > max_area_fraction * h * w:
+    for k in np.flatnonzero(counts >= min_area_px):
+        if k == 0:
             continue
-        box = (x, y, x + bw, y + bh)
-        x0, y0, x1, y1 = widen_box(box, w, h, margin=0.15, min_margin_px=6)
-        ring = np.ones((y1 - y0, x1 - x0), dtype=bool)
-        ring[y - y0 : y + bh - y0, x - x0 : x + bw - x0] = False
-        ring_table = table[y0:y1, x0:x1][ring]
-        if ring_table.size == 0 or ring_table.mean() < min_table_ring:
+        sel = at == k
+        x0, x1 = int(uu[sel].min()), int(uu[sel].max()) + 1
+        y0, y1 = int(vv[sel].min()), int(vv[sel].max()) + 1
+        if (x1 - x0) * (y1 - y0) > max_area_fraction * h * w:
             continue
-        comp = labels[y : y + bh, x : x + bw] == i
-        tall = height[y : y + bh, x : x + bw][comp] > 2 * min_height_m
-        found.append((*box, float(tall.mean())))
+        score = float(tall[k] / counts[k])
+        if score < min_score:
+            continue
+        rx0, ry0, rx1, ry1 = widen_box((x0, y0, x1, y1), w, h, margin=0.15, min_margin_px=6)
+        ring = np.ones((ry1 - ry0, rx1 - rx0), dtype=bool)
+        ring[y0 - ry0 : y1 - ry0, x0 - rx0 : x1 - rx0] = False
+        free = ring & ~above[ry0:ry1, rx0:rx1]
+        if free.sum() == 0 or table[ry0:ry1, rx0:rx1][free].mean() < min_table_ring:
+            continue
+        found.append((x0, y0, x1, y1, score))
     found.sort(key=lambda b: (b[1], b[0]))
     return [
-        Detection(
-            frame=frame.name,
-            object=k,
-            class_name=GEOMETRIC_CLASS,
-            score=round(s, 3),
-            bbox_xyxy=(x0, y0, x1, y1),
-        )
+        Detection(frame.name, k, GEOMETRIC_CLASS, round(s, 3), (x0, y0, x1, y1))
         for k, (x0, y0, x1, y1, s) in enumerate(found)
     ]

@@ -40,7 +40,7 @@ class PipelineConfig:
     method: Method = Method.FUSED
     resolution_m: float = 0.005
     plane_threshold_m: float = 0.005
-    margin: float = 0.3
+    margin: float = 0.2
     near_m: float = 0.1
     far_m: float = 3.0
     gripper: Gripper = field(default_factory=Gripper)

@@ -62,24 +62,59 @@ def transform_from_rotation_translation(R: np.ndarray, t: np.ndarray) -> np.ndar
 
 
 def quaternion_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``[x, y, z, w]`` (w ≥ 0) of a (3, 3) rotation matrix."""
-    from scipy.spatial.transform import Rotation
+    """Unit quaternion ``[x, y, z, w]`` (w ≥ 0) of a (3, 3) rotation matrix.
 
-    q = Rotation.from_matrix(R).as_quat()
-    return -q if q[3] < 0 else q
+    Shepperd's method, branching on the largest of w², x², y², z² for stability. Written here
+    rather than taken from scipy because importing ``scipy.spatial`` costs ~0.3 s per run of
+    the command line; the tests check it against scipy.
+    """
+    m = np.asarray(R, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    diag = (m[0, 0], m[1, 1], m[2, 2])
+    k = int(np.argmax([trace, *diag]))
+    if k == 0:
+        s = 2.0 * np.sqrt(max(1.0 + trace, 0.0))
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    else:
+        i = k - 1
+        j, l = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[l, l], 0.0))
+        q = [0.0, 0.0, 0.0, (m[l, j] - m[j, l]) / s]
+        q[i] = 0.25 * s
+        q[j] = (m[j, i] + m[i, j]) / s
+        q[l] = (m[l, i] + m[i, l]) / s
+    quat = np.array(q) / np.linalg.norm(q)
+    return -quat if quat[3] < 0 else quat
 
 
 def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
-    """``[roll, pitch, yaw]`` in radians with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
-    from scipy.spatial.transform import Rotation
+    """``[roll, pitch, yaw]`` in radians with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
 
-    yaw, pitch, roll = Rotation.from_matrix(R).as_euler("ZYX")
+    At gimbal lock (pitch = ±90°) roll is set to 0 and yaw takes the whole rotation about z.
+    """
+    m = np.asarray(R, dtype=np.float64)
+    pitch = float(np.arcsin(np.clip(-m[2, 0], -1.0, 1.0)))
+    if abs(m[2, 0]) < 1.0 - 1e-9:
+        roll = float(np.arctan2(m[2, 1], m[2, 2]))
+        yaw = float(np.arctan2(m[1, 0], m[0, 0]))
+    else:
+        roll = 0.0
+        yaw = float(np.arctan2(-m[0, 1], m[1, 1]))
     return np.array([roll, pitch, yaw])
 
 
 def matrix_from_rpy(rpy: np.ndarray) -> np.ndarray:
     """(3, 3) rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` from ``[roll, pitch, yaw]`` radians."""
-    from scipy.spatial.transform import Rotation
-
-    roll, pitch, yaw = rpy
-    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    roll, pitch, yaw = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = (
+        np.cos(roll),
+        np.sin(roll),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(yaw),
+        np.sin(yaw),
+    )
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ Ry @ Rx
