@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -48,8 +49,14 @@ def scenes(seed: int, count: int, tilt_deg: float, *, retention: float = 1.0, n_
     noise = synth.NoiseModel(retention=retention)
     for i in range(count):
         frame, doc = synth.synth_frame(
-            rng, n_objects=n_objects, tilt_deg=tilt_deg, distance_m=DISTANCE_M, azimuth_deg=180.0,
-            target_base=TARGET, noise=noise, name=f"{i:06d}",
+            rng,
+            n_objects=n_objects,
+            tilt_deg=tilt_deg,
+            distance_m=DISTANCE_M,
+            azimuth_deg=180.0,
+            target_base=TARGET,
+            noise=noise,
+            name=f"{i:06d}",
         )
         yield frame, [o for o in doc["objects"] if o["bbox_xyxy"] is not None]
 
@@ -97,10 +104,14 @@ def accuracy(seed: int, count: int, tilt_deg: float, retention: float = 1.0) -> 
                 if y is not None:
                     y_err.append(y)
         out[method.value] = {
-            "objects": len(ms), "failures": fails,
-            "centre_mm_median": pct(c_err, 50), "centre_mm_p90": pct(c_err, 90),
-            "yaw_deg_median": pct(y_err, 50), "yaw_deg_p90": pct(y_err, 90),
-            "width_mm_median": pct(w_err, 50), "width_abs_mm_p90": pct([abs(w) for w in w_err], 90),
+            "objects": len(ms),
+            "failures": fails,
+            "centre_mm_median": pct(c_err, 50),
+            "centre_mm_p90": pct(c_err, 90),
+            "yaw_deg_median": pct(y_err, 50),
+            "yaw_deg_p90": pct(y_err, 90),
+            "width_mm_median": pct(w_err, 50),
+            "width_abs_mm_p90": pct([abs(w) for w in w_err], 90),
             "backend_ms_median": statistics.median(ms),
         }
     return out
@@ -109,8 +120,11 @@ def accuracy(seed: int, count: int, tilt_deg: float, retention: float = 1.0) -> 
 def backend_timing(seed: int, count: int, repeats: int = 20) -> dict:
     """Median backend ms per object, repeated calls, all methods interleaved (one thread)."""
     frames = list(scenes(seed, count, 40.0))
-    jobs = [(f, Detection(f.name, k, o["class"], 1.0, tuple(o["bbox_xyxy"])), len(o))
-            for f, objs in frames for k, o in enumerate(objs)]
+    jobs = [
+        (f, Detection(f.name, k, o["class"], 1.0, tuple(o["bbox_xyxy"])), len(o))
+        for f, objs in frames
+        for k, o in enumerate(objs)
+    ]
     per: dict[str, list[float]] = {m.value: [] for m in Method}
     points: list[int] = []
     for frame, det, _ in jobs:
@@ -124,9 +138,12 @@ def backend_timing(seed: int, count: int, repeats: int = 20) -> dict:
         if res.crop is not None:
             points.append(len(res.crop.points_camera))
     med = {m: statistics.median(v) for m, v in per.items()}
-    return {"objects": len(jobs), "crop_points_median": statistics.median(points),
-            "ms_per_object": med,
-            "ratio_to_negative": {m: med[m] / med["negative"] for m in med}}
+    return {
+        "objects": len(jobs),
+        "crop_points_median": statistics.median(points),
+        "ms_per_object": med,
+        "ratio_to_negative": {m: med[m] / med["negative"] for m in med},
+    }
 
 
 def plane_comparison(seed: int, count: int) -> dict:
@@ -149,11 +166,11 @@ def plane_comparison(seed: int, count: int) -> dict:
             crop = res.crop
             if crop is None:
                 continue
-            pts = crop.points_camera
+            pts, in_box = crop.points_camera, crop.in_box
             runs = {
-                "ours_prior_ring": lambda: segment_table(pts, in_box=crop.in_box, normal_prior=n_true),
-                "ours_ring": lambda: segment_table(pts, in_box=crop.in_box),
-                "open3d": lambda: segment_table_open3d(pts),
+                "ours_prior_ring": partial(segment_table, pts, in_box=in_box, normal_prior=n_true),
+                "ours_ring": partial(segment_table, pts, in_box=in_box),
+                "open3d": partial(segment_table_open3d, pts),
             }
             for name, fn in runs.items():
                 fn()
@@ -172,8 +189,10 @@ def plane_comparison(seed: int, count: int) -> dict:
     ref = statistics.median(rows["open3d"]["ms"])
     return {
         name: {
-            "angle_deg_median": pct(r["angle_deg"], 50), "offset_mm_median": pct(r["offset_mm"], 50),
-            "wrong_plane_rate": float(np.mean(r["wrong"])), "ms_median": statistics.median(r["ms"]),
+            "angle_deg_median": pct(r["angle_deg"], 50),
+            "offset_mm_median": pct(r["offset_mm"], 50),
+            "wrong_plane_rate": float(np.mean(r["wrong"])),
+            "ms_median": statistics.median(r["ms"]),
             "time_ratio_to_open3d": statistics.median(r["ms"]) / ref,
         }
         for name, r in rows.items()
@@ -195,9 +214,15 @@ def throughput(seed: int, frames: int) -> dict:
         fr: list[Frame] = []
         truth = {}
         for i in range(frames):
-            f, doc = synth.synth_frame(rng, n_objects=int(rng.integers(1, 4)), tilt_deg=40.0,
-                                       distance_m=DISTANCE_M, azimuth_deg=180.0,
-                                       target_base=TARGET, name=f"{i:06d}")
+            f, doc = synth.synth_frame(
+                rng,
+                n_objects=int(rng.integers(1, 4)),
+                tilt_deg=40.0,
+                distance_m=DISTANCE_M,
+                azimuth_deg=180.0,
+                target_base=TARGET,
+                name=f"{i:06d}",
+            )
             fr.append(f)
             truth[f.name] = doc["objects"]
         write_capture(cap, fr, truth)
@@ -205,21 +230,32 @@ def throughput(seed: int, frames: int) -> dict:
         runs = []
         for _ in range(3):
             t0 = time.perf_counter()
-            proc = subprocess.run([str(exe), "pose", str(cap), "-q", "--out", str(Path(tmp) / "g.jsonl")],
-                                  capture_output=True, text=True, check=False)
+            proc = subprocess.run(
+                [str(exe), "pose", str(cap), "-q", "--out", str(Path(tmp) / "g.jsonl")],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
             runs.append(time.perf_counter() - t0)
             if proc.returncode not in (0, 1):
                 raise SystemExit(f"bevgrasp pose failed: {proc.stderr}")
-        grasps = sum(1 for line in (Path(tmp) / "g.jsonl").read_text().splitlines()
-                     if '"position"' in line)
+        grasps = sum(
+            1 for line in (Path(tmp) / "g.jsonl").read_text().splitlines() if '"position"' in line
+        )
     helps = []
     for _ in range(7):
         t0 = time.perf_counter()
         subprocess.run([str(exe), "--help"], capture_output=True, check=True)
         helps.append(time.perf_counter() - t0)
     wall = statistics.median(runs)
-    return {"frames": frames, "objects": n_obj, "grasps": grasps, "seconds": wall,
-            "frames_per_s": frames / wall, "help_s_median": statistics.median(helps)}
+    return {
+        "frames": frames,
+        "objects": n_obj,
+        "grasps": grasps,
+        "seconds": wall,
+        "frames_per_s": frames / wall,
+        "help_s_median": statistics.median(helps),
+    }
 
 
 def main() -> None:
@@ -233,48 +269,64 @@ def main() -> None:
     cv2.setNumThreads(1)
     report: dict = {"scenes_per_setting": args.scenes, "seed": args.seed}
 
-    print(f"# bevgrasp pipeline benchmark ({args.scenes} scenes × 2 objects per setting, seed {args.seed})")
+    print(
+        f"# bevgrasp pipeline benchmark ({args.scenes} scenes × 2 objects per setting, "
+        f"seed {args.seed})"
+    )
     print("## Accuracy (true boxes as detections; centre error in the table plane)")
-    print(f"{'tilt':>5} {'method':>9} {'objs':>5} {'fail':>4} {'centre mm med/p90':>18} "
-          f"{'yaw ° med/p90':>14} {'width mm med/|p90|':>19}")
+    print(
+        f"{'tilt':>5} {'method':>9} {'objs':>5} {'fail':>4} {'centre mm med/p90':>18} "
+        f"{'yaw ° med/p90':>14} {'width mm med/|p90|':>19}"
+    )
     report["accuracy"] = {}
     for tilt in (40.0, 0.0):
         acc = accuracy(args.seed, args.scenes, tilt)
         report["accuracy"][f"tilt_{tilt:g}"] = acc
         for m, r in acc.items():
-            print(f"{tilt:5.0f} {m:>9} {r['objects']:5d} {r['failures']:4d} "
-                  f"{r['centre_mm_median']:8.2f} /{r['centre_mm_p90']:7.2f} "
-                  f"{r['yaw_deg_median']:6.2f} /{r['yaw_deg_p90']:6.2f} "
-                  f"{r['width_mm_median']:8.2f} /{r['width_abs_mm_p90']:6.2f}")
+            print(
+                f"{tilt:5.0f} {m:>9} {r['objects']:5d} {r['failures']:4d} "
+                f"{r['centre_mm_median']:8.2f} /{r['centre_mm_p90']:7.2f} "
+                f"{r['yaw_deg_median']:6.2f} /{r['yaw_deg_p90']:6.2f} "
+                f"{r['width_mm_median']:8.2f} /{r['width_abs_mm_p90']:6.2f}"
+            )
     print("## Sparse points (tilt 40°, fused): retention → centre mm median/p90, failures")
     report["retention"] = {}
     for ret in (0.5, 0.2, 0.1):
         acc = accuracy(args.seed + 1, max(20, args.scenes // 2), 40.0, retention=ret)["fused"]
         report["retention"][str(ret)] = acc
-        print(f"  {ret:4.0%}: {acc['centre_mm_median']:.2f} / {acc['centre_mm_p90']:.2f} mm, "
-              f"yaw {acc['yaw_deg_median']:.2f}°, {acc['failures']} of {acc['objects']} failed")
+        print(
+            f"  {ret:4.0%}: {acc['centre_mm_median']:.2f} / {acc['centre_mm_p90']:.2f} mm, "
+            f"yaw {acc['yaw_deg_median']:.2f}°, {acc['failures']} of {acc['objects']} failed"
+        )
 
     print("## Backend time per object (crop → segment → bev → pose, one thread)")
     bt = backend_timing(args.seed + 2, max(10, args.scenes // 5))
     report["backend"] = bt
     for m, ms in bt["ms_per_object"].items():
-        print(f"  {m:>9}: {ms:6.3f} ms  (×{bt['ratio_to_negative'][m]:.2f} the paper's method "
-              f"in this process; paper's figure 15 ms → ×{ms / 15:.3f})")
+        print(
+            f"  {m:>9}: {ms:6.3f} ms  (×{bt['ratio_to_negative'][m]:.2f} the paper's method "
+            f"in this process; paper's figure 15 ms → ×{ms / 15:.3f})"
+        )
     print(f"  ({bt['objects']} objects, median {bt['crop_points_median']:.0f} crop points)")
 
     print("## Table plane: ours vs Open3D segment_plane on the same crops (tilt 40°)")
     pc = plane_comparison(args.seed + 3, max(10, args.scenes // 5))
     report["plane"] = pc
     for name, r in pc.items():
-        print(f"  {name:>16}: normal {r['angle_deg_median']:.3f}° offset {r['offset_mm_median']:.2f} mm "
-              f"wrong plane {r['wrong_plane_rate']:.1%}  {r['ms_median']:.3f} ms "
-              f"(×{r['time_ratio_to_open3d']:.2f} Open3D)")
+        print(
+            f"  {name:>16}: normal {r['angle_deg_median']:.3f}° "
+            f"offset {r['offset_mm_median']:.2f} mm "
+            f"wrong plane {r['wrong_plane_rate']:.1%}  {r['ms_median']:.3f} ms "
+            f"(×{r['time_ratio_to_open3d']:.2f} Open3D)"
+        )
 
     print("## `bevgrasp pose` over a 100-frame capture folder (decoding included)")
     tp = throughput(args.seed + 4, 100)
     report["throughput"] = tp
-    print(f"  {tp['frames_per_s']:.1f} frames/s ({tp['frames']} frames, {tp['objects']} objects, "
-          f"{tp['grasps']} grasps, {tp['seconds']:.2f} s median of 3 runs)")
+    print(
+        f"  {tp['frames_per_s']:.1f} frames/s ({tp['frames']} frames, {tp['objects']} objects, "
+        f"{tp['grasps']} grasps, {tp['seconds']:.2f} s median of 3 runs)"
+    )
     print(f"  bevgrasp --help: {tp['help_s_median']:.3f} s median of 7")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

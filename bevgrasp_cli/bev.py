@@ -27,7 +27,7 @@ import numpy as np
 from bevgrasp_cli.camera import project_points
 from bevgrasp_cli.errors import PipelineError
 from bevgrasp_cli.transforms import transform_points
-from bevgrasp_cli.types import Failure, Intrinsics, Method, Plane
+from bevgrasp_cli.types import Failure, Intrinsics, Plane
 
 _PAD_CELLS = 2
 _NEIGHBOURS = np.array([(du, dv) for dv in (-1, 0, 1) for du in (-1, 0, 1)])
@@ -216,9 +216,10 @@ def object_blob(
     uv: np.ndarray,
     tight_xyxy: tuple[int, int, int, int],
 ) -> np.ndarray | Failure:
-    """The object's own blob of cells: of the closed object-cell blobs, the one whose points
-    fill the detection box best (IoU of their pixel bounding box with it). A neighbour that
-    reaches into the box is a smaller, worse-fitting blob.
+    """The object's own blob of cells: the one whose points fill the detection box best.
+
+    Of the closed object-cell blobs, the one whose points' pixel bounding box has the largest
+    IoU with the box wins; a neighbour that reaches into the box is a worse-fitting blob.
 
     Args:
         grid: The BEV grid.
@@ -299,9 +300,11 @@ def seen_through_box(
 
 
 def _depth_near(depth_m: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Depth at (N, 2) pixel positions; where there is no reading, the nearest reading of the
-    3×3 neighbours (sensors drop the pixels at depth edges, such as a top face's far rim);
-    0 where none of them has one or the pixel is outside the image.
+    """Depth at (N, 2) pixel positions, metres; 0 where unknown.
+
+    Where a pixel has no reading, the nearest reading among its 3×3 neighbours is used
+    (sensors drop the pixels at depth edges, such as a top face's far rim); 0 where none of
+    them has one or the pixel is outside the image.
     """
     h, w = depth_m.shape
     px = np.rint(uv).astype(np.intp)

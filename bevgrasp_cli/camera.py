@@ -57,7 +57,12 @@ def pixel_rays(intrinsics: Intrinsics) -> np.ndarray:
         # The default 5 iterations leave ~0.02 px of error on strong distortion: iterate on.
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
         und = cv2.undistortPointsIter(
-            pix, np.asarray(intrinsics.K), np.asarray(dist, np.float64), None, None, criteria
+            pix,
+            np.asarray(intrinsics.K),
+            np.asarray(dist, np.float64),
+            np.eye(3),  # no rectification
+            np.eye(3),  # identity projection: normalised coordinates
+            criteria,
         )
         rays = und.reshape(h, w, 2).astype(np.float32)
     if len(_RAY_CACHE) > 8:

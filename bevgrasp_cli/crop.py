@@ -42,10 +42,10 @@ def widen_box(
     margin: float,
     min_margin_px: int,
 ) -> tuple[int, int, int, int]:
-    """Widen a pixel box by ``margin`` × its size (at least ``min_margin_px``), clipped to the image."""
+    """Widen a pixel box by ``margin`` × its size (at least ``min_margin_px``), clipped."""
     x0, y0, x1, y1 = bbox_xyxy
-    mx = max(int(round(margin * (x1 - x0))), min_margin_px)
-    my = max(int(round(margin * (y1 - y0))), min_margin_px)
+    mx = max(round(margin * (x1 - x0)), min_margin_px)
+    my = max(round(margin * (y1 - y0)), min_margin_px)
     return (max(x0 - mx, 0), max(y0 - my, 0), min(x1 + mx, width), min(y1 + my, height))
 
 

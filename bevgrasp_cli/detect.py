@@ -132,8 +132,11 @@ def detect_geometric(
     along = rays[..., 0] * n[0] + rays[..., 1] * n[1] + n[2]
     height = np.where(valid, frame.depth_m * along + np.float32(plane.d), np.float32(0.0))
     below_max = valid & (height < max_height_m)
-    seeds = (below_max & (height > min_height_m)).astype(np.uint8)
-    seeds = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    seeds = cv2.morphologyEx(
+        (below_max & (height > min_height_m)).astype(np.uint8),
+        cv2.MORPH_OPEN,
+        np.ones((3, 3), np.uint8),
+    )
     low = (below_max & (height > min_height_m / 3)).astype(np.uint8)
     n_low, low_labels = cv2.connectedComponents(low, connectivity=8)
     seeded = np.zeros(n_low, dtype=bool)

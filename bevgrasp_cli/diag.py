@@ -78,9 +78,10 @@ def overlay_image(frame: Frame, results: list[ObjectResult]) -> np.ndarray:
 
 
 def bev_image(res: ObjectResult, *, scale: int = 6) -> np.ndarray | None:
-    """The object's BEV grid: table (green), hole (blue), footprint (white), own points (red),
-    the footprint contour (yellow), its centroid and principal axis, seen from above (plane
-    +x right, +y up). None without a grid.
+    """The object's BEV grid as a picture, seen from above (plane +x right, +y up).
+
+    Table (green), hole (blue), footprint (white), own points (red), the footprint contour
+    (yellow), its centroid and principal axis. None without a grid.
     """
     import cv2
 

@@ -170,7 +170,7 @@ def segment_table_open3d(
     model, inliers = cloud.segment_plane(threshold_m, 3, iterations)
     normal = np.asarray(model[:3], dtype=np.float64)
     scale = np.linalg.norm(normal)
-    normal, d = normal / scale, float(model[3]) / scale
+    normal, d = normal / scale, float(model[3] / scale)
     if d < 0:
         normal, d = -normal, -d
     return Plane(normal=normal, d=d, inlier_count=len(inliers))

@@ -77,12 +77,12 @@ def quaternion_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
         q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
     else:
         i = k - 1
-        j, l = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[l, l], 0.0))
-        q = [0.0, 0.0, 0.0, (m[l, j] - m[j, l]) / s]
+        j, k2 = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k2, k2], 0.0))
+        q = [0.0, 0.0, 0.0, (m[k2, j] - m[j, k2]) / s]
         q[i] = 0.25 * s
         q[j] = (m[j, i] + m[i, j]) / s
-        q[l] = (m[l, i] + m[i, l]) / s
+        q[k2] = (m[k2, i] + m[i, k2]) / s
     quat = np.array(q) / np.linalg.norm(q)
     return -quat if quat[3] < 0 else quat
 

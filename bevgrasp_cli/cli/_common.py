@@ -38,7 +38,7 @@ def note(message: str) -> None:
 
 @contextmanager
 def user_errors() -> Iterator[None]:
-    """Turn the project's own errors into one line and exit code 2; a closed pipe into a quiet exit."""
+    """Turn the project's own errors into one line and exit 2; a closed pipe into a quiet exit."""
     from bevgrasp_cli.errors import BevgraspError
 
     try:
@@ -67,7 +67,7 @@ def config_from(
     method: str = "fused",
     resolution_m: float = 0.005,
     plane_threshold_m: float = 0.005,
-    margin: float = 0.3,
+    margin: float = 0.2,
     near_m: float = 0.1,
     far_m: float = 3.0,
     gripper: Path | None = None,
@@ -125,13 +125,6 @@ class DetectionSource:
             return result.reason
         return result
 
-    def frame_names(self, capture: Capture) -> tuple[str, ...]:
-        """Frames to process: all of the capture's, or those the given detections name."""
-        if self.given is None:
-            return capture.names
-        wanted = set(self.given) | set(self.upstream_errors)
-        return tuple(n for n in capture.names if n in wanted)
-
     def missing(self, capture: Capture) -> list[str]:
         """Frames named by the given detections that the capture lacks."""
         if self.given is None:
@@ -151,13 +144,16 @@ def run_frames(
 ) -> int:
     """Read each frame, call ``per_frame``, write its records; one bad frame costs only itself.
 
+    A frame that cannot be read, or whose processing raises the project's own error, gets an
+    error record; every error record is also said in one line on stderr.
+
     Returns:
         The exit code: 0 when no record is an error record, else 1.
     """
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from bevgrasp_cli.errors import ReaderError
+    from bevgrasp_cli.errors import BevgraspError
     from bevgrasp_cli.io.records import error_record
 
     status = EXIT_OK
@@ -174,14 +170,17 @@ def run_frames(
         task = progress.add_task(label, total=len(names))
         for name in names:
             try:
-                frame = capture.read(name)
-            except ReaderError as err:
+                records = per_frame(capture.read(name))
+            except BevgraspError as err:
+                # An unreadable frame (or one the library rejects) costs only itself.
                 records = [error_record(name, str(err))]
-            else:
-                records = per_frame(frame)
             for rec in records:
                 if "error" in rec:
                     status = EXIT_PARTIAL
+                    where = f"frame {rec['frame']}"
+                    if "object" in rec:
+                        where += f" object {rec['object']}"
+                    note(f"{where}: {rec['error']}")
                 writer.write(rec)
             writer.flush()
             progress.advance(task)
@@ -212,7 +211,8 @@ DetectionsOpt = Annotated[
     str | None,
     typer.Option(
         "--detections",
-        help="Detection records (JSON Lines) to use instead of running a detector; '-' reads stdin.",
+        help="Detection records (JSON Lines) to use instead of running a detector; "
+        "'-' reads stdin.",
     ),
 ]
 MethodOpt = Annotated[

@@ -24,7 +24,7 @@ def detect(
     Example:
 
         bevgrasp detect sample_data/ > detections.jsonl
-    """
+    """  # noqa: D412 (click needs the blank line)
     c.check_choice(detector, c.DETECTORS, "--detector")
     with c.user_errors():
         from bevgrasp_cli.io.records import RecordWriter, detection_record, error_record

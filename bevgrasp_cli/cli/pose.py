@@ -22,7 +22,7 @@ def pose(
     ] = None,
     resolution: c.ResolutionOpt = 0.005,
     plane_threshold: c.ThresholdOpt = 0.005,
-    margin: c.MarginOpt = 0.3,
+    margin: c.MarginOpt = 0.2,
     near: c.NearOpt = 0.1,
     far: c.FarOpt = 3.0,
     seed: c.SeedOpt = 0,
@@ -42,7 +42,7 @@ def pose(
         bevgrasp pose sample_data/ --diag diag/ > grasps.jsonl
 
         bevgrasp detect sample_data/ | bevgrasp pose sample_data/ --detections - --method negative
-    """
+    """  # noqa: D412 (click needs the blank line)
     c.check_choice(detector, c.DETECTORS, "--detector")
     c.check_choice(method, c.METHODS, "--method")
     with c.user_errors():
@@ -97,7 +97,7 @@ def pose(
 
         with RecordWriter(out) as writer:
             status = c.run_frames(
-                cap, source.frame_names(cap), writer, per_frame, quiet=quiet, label="pose"
+                cap, cap.names, writer, per_frame, quiet=quiet, label="pose"
             )
         if diag is not None:
             c.note(f"diagnostic pictures in {diag}/")

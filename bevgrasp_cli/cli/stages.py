@@ -46,6 +46,8 @@ def _run_stage(
         found = source.detect(frame)
         if isinstance(found, str):
             return [error_record(frame.name, found)]
+        if not found:
+            return [error_record(frame.name, "no objects detected")]
         records: list[dict[str, Any]] = []
         for det in found:
             res = grasp_object(frame, det, config, until=until)
@@ -57,7 +59,7 @@ def _run_stage(
             crop = res.crop
             assert crop is not None
             if until is Stage.CROP:
-                rec.update(crop_xyxy=list(crop.box_xyxy), points=int(len(crop.points_camera)))
+                rec.update(crop_xyxy=list(crop.box_xyxy), points=len(crop.points_camera))
                 if out_dir is not None:
                     colors = frame.color[crop.uv[:, 1], crop.uv[:, 0]]
                     write_ply(out_dir / f"{stem}.ply", crop.points_camera, colors)
@@ -105,7 +107,7 @@ def _run_stage(
 
     with RecordWriter(out) as writer:
         return c.run_frames(
-            cap, source.frame_names(cap), writer, per_frame, quiet=quiet, label=stage
+            cap, cap.names, writer, per_frame, quiet=quiet, label=stage
         )
 
 
@@ -114,7 +116,7 @@ def crop(
     out_dir: OutDirOpt = None,
     detections: c.DetectionsOpt = None,
     detector: c.DetectorOpt = "geometric",
-    margin: c.MarginOpt = 0.3,
+    margin: c.MarginOpt = 0.2,
     near: c.NearOpt = 0.1,
     far: c.FarOpt = 3.0,
     out: c.OutOpt = None,
@@ -128,7 +130,7 @@ def crop(
     Example:
 
         bevgrasp crop sample_data/ --out-dir crops/ > crops.jsonl
-    """
+    """  # noqa: D412 (click needs the blank line)
     with c.user_errors():
         status = _run_stage(
             "crop",
@@ -151,7 +153,7 @@ def segment(
     detections: c.DetectionsOpt = None,
     detector: c.DetectorOpt = "geometric",
     plane_threshold: c.ThresholdOpt = 0.005,
-    margin: c.MarginOpt = 0.3,
+    margin: c.MarginOpt = 0.2,
     seed: c.SeedOpt = 0,
     out: c.OutOpt = None,
     quiet: c.QuietOpt = False,
@@ -165,7 +167,7 @@ def segment(
     Example:
 
         bevgrasp segment sample_data/ --out-dir seg/
-    """
+    """  # noqa: D412 (click needs the blank line)
     with c.user_errors():
         status = _run_stage(
             "segment",
@@ -203,7 +205,7 @@ def bev(
     Example:
 
         bevgrasp bev sample_data/ --out-dir bev/ --method negative
-    """
+    """  # noqa: D412 (click needs the blank line)
     with c.user_errors():
         status = _run_stage(
             "bev",

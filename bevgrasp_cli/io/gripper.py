@@ -1,5 +1,7 @@
-"""The gripper file (DESIGN §4): JSON with ``max_opening_m``, ``finger_depth_m``,
-``finger_width_m`` and ``clearance_m``, all metres; missing keys keep the defaults.
+"""The gripper file (DESIGN §4): JSON of the gripper's sizes in metres.
+
+Keys ``max_opening_m``, ``finger_depth_m``, ``finger_width_m`` and ``clearance_m``; missing keys
+keep the defaults.
 """
 
 from __future__ import annotations
@@ -30,9 +32,14 @@ def read_gripper(path: Path) -> Gripper:
             f"gripper file {path}: unknown keys {unknown}; expected some of {sorted(known)}"
         )
     for key, value in doc.items():
-        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        try:
+            ok = ok and math.isfinite(value)
+        except OverflowError:  # an integer too large for a float
+            ok = False
         if not ok or value < 0 or (key != "clearance_m" and value == 0):
+            got = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
             raise ReaderError(
-                f"gripper file {path}: {key} must be a positive number of metres, got {value!r}"
+                f"gripper file {path}: {key} must be a positive number of metres, got {got}"
             )
     return replace(Gripper(), **{k: float(v) for k, v in doc.items()})

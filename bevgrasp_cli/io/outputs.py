@@ -21,13 +21,31 @@ def ensure_dir(path: Path) -> Path:
     return path
 
 
+def default_file_mode() -> int:
+    """The permissions a new file gets under the current umask (``mkstemp`` gives 0o600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` on a temporary path beside ``path`` (same suffix), then rename it."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    """Call ``write(tmp)`` on a temporary path beside ``path`` (same suffix), then rename it.
+
+    Raises:
+        ReaderError: The file cannot be created or renamed into place.
+    """
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    except OSError as err:
+        raise ReaderError(f"cannot write {path}: {err.strerror or err}") from err
     os.close(fd)
     try:
         write(Path(tmp))
+        Path(tmp).chmod(default_file_mode())
         Path(tmp).replace(path)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise ReaderError(f"cannot write {path}: {err.strerror or err}") from err
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -53,7 +71,7 @@ def write_ply(path: Path, points: np.ndarray, colors_rgb: np.ndarray | None = No
         cloud.colors = o3d.utility.Vector3dVector(np.asarray(colors_rgb, np.float64) / 255.0)
 
     def _write(tmp: Path) -> None:
-        if not o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False):
+        if not o3d.io.write_point_cloud(tmp, cloud, write_ascii=False):
             raise ReaderError(f"cannot write point cloud {path}")
 
     write_atomic(path, _write)

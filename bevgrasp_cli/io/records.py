@@ -20,6 +20,7 @@ from typing import IO, Any
 import numpy as np
 
 from bevgrasp_cli.errors import ReaderError
+from bevgrasp_cli.io.outputs import default_file_mode
 from bevgrasp_cli.transforms import quaternion_xyzw_from_matrix, rpy_from_matrix
 from bevgrasp_cli.types import Detection, Grasp
 
@@ -78,6 +79,22 @@ def grasp_record(grasp: Grasp, detection: Detection, T_ref_camera: np.ndarray) -
     }
 
 
+def _short(value: object) -> str:
+    """``repr(value)``, cut to 60 characters for an error message."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_finite_number(value: object) -> bool:
+    """True for a finite int or float; False for a bool, an int too large for a float, or else."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _check_detection(rec: object, where: str) -> Detection:
     if not isinstance(rec, Mapping):
         raise ReaderError(f"{where}: a record must be a JSON object, got {type(rec).__name__}")
@@ -85,24 +102,20 @@ def _check_detection(rec: object, where: str) -> Detection:
         if key not in rec:
             raise ReaderError(f"{where}: detection record has no {key!r}")
     box = rec["bbox_xyxy"]
-    if (
-        not isinstance(box, list)
-        or len(box) != 4
-        or not all(isinstance(v, int | float) and math.isfinite(v) for v in box)
-    ):
-        raise ReaderError(f"{where}: 'bbox_xyxy' must be 4 finite numbers, got {box!r}")
+    if not isinstance(box, list) or len(box) != 4 or not all(_is_finite_number(v) for v in box):
+        raise ReaderError(f"{where}: 'bbox_xyxy' must be 4 finite numbers, got {_short(box)}")
     score = rec.get("score", 1.0)
-    if not isinstance(score, int | float) or not math.isfinite(score):
-        raise ReaderError(f"{where}: 'score' must be a number, got {score!r}")
+    if not _is_finite_number(score):
+        raise ReaderError(f"{where}: 'score' must be a finite number, got {_short(score)}")
     obj = rec.get("object", 0)
-    if not isinstance(obj, int) or obj < 0:
-        raise ReaderError(f"{where}: 'object' must be a non-negative integer, got {obj!r}")
+    if not isinstance(obj, int) or isinstance(obj, bool) or obj < 0:
+        raise ReaderError(f"{where}: 'object' must be a non-negative integer, got {_short(obj)}")
     return Detection(
         frame=str(rec["frame"]),
         object=obj,
         class_name=str(rec.get("class", "object")),
         score=float(score),
-        bbox_xyxy=tuple(int(round(v)) for v in box),  # type: ignore[arg-type]
+        bbox_xyxy=tuple(round(v) for v in box),
     )
 
 
@@ -134,6 +147,8 @@ def read_detections(
             rec = json.loads(text)
         except json.JSONDecodeError as err:
             raise ReaderError(f"{where} is not JSON: {err.msg}") from err
+        except RecursionError as err:
+            raise ReaderError(f"{where} is not JSON: nested too deeply") from err
         if isinstance(rec, Mapping) and "error" in rec:
             if "object" not in rec:
                 errors[str(rec.get("frame", "?"))] = str(rec["error"])
@@ -146,7 +161,10 @@ def read_detections(
 def read_detections_path(path: str) -> tuple[dict[str, list[Detection]], dict[str, str]]:
     """:func:`read_detections` from a file path, or from stdin when ``path`` is ``-``."""
     if path == "-":
-        return read_detections(sys.stdin, source="stdin")
+        try:
+            return read_detections(sys.stdin, source="stdin")
+        except UnicodeDecodeError as err:
+            raise ReaderError("stdin is not UTF-8 text of JSON lines") from err
     p = Path(path)
     try:
         with p.open(encoding="utf-8") as f:
@@ -174,7 +192,13 @@ class RecordWriter:
             parent = out.parent if str(out.parent) else Path()
             if not parent.is_dir():
                 raise ReaderError(f"cannot write {out}: folder {parent} does not exist")
-            fd, self._tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=parent)
+            if out.is_dir():
+                raise ReaderError(f"cannot write {out}: it is a folder")
+            try:
+                fd, self._tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=parent)
+            except OSError as err:
+                raise ReaderError(f"cannot write {out}: {err.strerror or err}") from err
+            os.fchmod(fd, default_file_mode())
             self._stream = os.fdopen(fd, "w", encoding="utf-8")
         self.count = 0
 
@@ -201,9 +225,14 @@ class RecordWriter:
             if exc_type is None:
                 self._stream.flush()
             return
-        self._stream.close()
         assert self._tmp is not None
-        if exc_type is None:
-            Path(self._tmp).replace(self._out)
-        else:
-            Path(self._tmp).unlink(missing_ok=True)
+        tmp = Path(self._tmp)
+        try:
+            self._stream.close()
+            if exc_type is None:
+                tmp.replace(self._out)
+        except OSError as err:
+            tmp.unlink(missing_ok=True)
+            raise ReaderError(f"cannot write {self._out}: {err.strerror or err}") from err
+        if exc_type is not None:
+            tmp.unlink(missing_ok=True)
