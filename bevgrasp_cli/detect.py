@@ -104,7 +104,8 @@ def detect_geometric(
         frame: The RGB-D frame.
         min_height_m: Pixels at least this far above the table seed object pixels.
         max_height_m: Pixels farther above the table than this are ignored (people, walls).
-        resolution_m: Cell size of the clustering grid on the table.
+        resolution_m: Least cell size of the clustering grid on the table (grown to 1.5× the
+            pixels' spacing on the table when that is larger).
         min_area_px: Smallest object kept, pixels.
         max_area_fraction: Largest box kept, as a fraction of the image.
         min_table_ring: Least share of table among the free pixels of a ring around the box.
@@ -153,8 +154,15 @@ def detect_geometric(
         np.array([1.0, 0.0, 0.0]) if frame.T_base_camera is None else frame.T_base_camera[0, :3]
     )
     xy = transform_points(invert_transform(plane_frame(plane, x_hint)), pts)[:, :2]
+    # Neighbouring pixels land z / (f·|n·r̂|) apart on the table: seen steeply or from far that
+    # exceeds the cell, and one object would fall apart into stripes. Grow the cell to match.
+    ray_len = np.sqrt(rays[vv, uu, 0] ** 2 + rays[vv, uu, 1] ** 2 + 1.0)
+    cos_inc = np.abs(along[vv, uu]) / ray_len
+    f = 0.5 * (frame.intrinsics.fx + frame.intrinsics.fy)
+    spacing = float(np.median(frame.depth_m[vv, uu] * ray_len / (f * np.maximum(cos_inc, 0.1))))
+    cell_m = max(resolution_m, 1.5 * spacing)
     lo = np.array([xy[:, 0].min(), xy[:, 1].min()])
-    cells = np.floor((xy - lo) / resolution_m).astype(np.int64)
+    cells = np.floor((xy - lo) / cell_m).astype(np.int64)
     cols, rows = int(cells[:, 0].max()) + 1, int(cells[:, 1].max()) + 1
     if rows * cols > _MAX_GRID_CELLS:  # far-flung points: cluster on a coarser grid
         scale = int(np.ceil(np.sqrt(rows * cols / _MAX_GRID_CELLS)))

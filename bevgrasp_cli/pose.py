@@ -142,8 +142,8 @@ def footprint_shape(
     minor = np.array([-axis[1], axis[0]])
     if points_xy_m is not None and len(points_xy_m) >= 10:
         along, across = points_xy_m @ axis, points_xy_m @ minor
-        ext_major = _spread(along, 0.995)
-        ext_minor = _spread(across, 0.995)
+        ext_major = _spread(along, 0.999)
+        ext_minor = _spread(across, 0.999)
     else:
         ext_major = float(np.ptp(cells_xy @ axis) + delta)
         ext_minor = float(np.ptp(cells_xy @ minor) + delta)
@@ -180,12 +180,18 @@ def closing_axis_xy(shape: FootprintShape, preferred_xy: np.ndarray) -> np.ndarr
 
 def grasp_height_m(object_height_m: float, gripper: Gripper) -> float | Failure:
     """Height of the grasp centre above the table by the rule in this module's docstring."""
+    overlap = min(_MIN_OVERLAP_M, 0.5 * object_height_m)
+    if object_height_m - _MIN_TIP_HEIGHT_M < overlap:
+        return Failure(
+            f"the object is too flat to grasp: its top is {object_height_m:.3f} m above the "
+            f"table and the fingertips stay {_MIN_TIP_HEIGHT_M} m above it"
+        )
     z = max(
         0.5 * object_height_m,
         object_height_m + gripper.clearance_m - gripper.finger_depth_m,
         _MIN_TIP_HEIGHT_M,
     )
-    if z > object_height_m - min(_MIN_OVERLAP_M, 0.5 * object_height_m):
+    if z > object_height_m - overlap:
         return Failure(
             f"the palm would hit the object's top: fingers of {gripper.finger_depth_m} m cannot "
             f"reach around a {object_height_m:.3f} m tall object with {gripper.clearance_m} m "

@@ -94,10 +94,11 @@ def segment_table(
         return Failure(f"no table in view: only {pts.shape[0]} points in the crop")
     u = _uniforms(seed, 3 * hypotheses + sample_size)
     candidates = np.arange(pts.shape[0])
+    ring = None
     if in_box is not None:
-        ring = np.flatnonzero(~np.asarray(in_box, dtype=bool))
-        if ring.size >= 4 * _MIN_TABLE_POINTS:
-            candidates = ring
+        outside = np.flatnonzero(~np.asarray(in_box, dtype=bool))
+        if outside.size >= 4 * _MIN_TABLE_POINTS:
+            candidates = ring = outside
     if candidates.size > sample_size:
         candidates = candidates[(u[3 * hypotheses :] * candidates.size).astype(np.intp)]
     pool = pts[candidates]
@@ -128,14 +129,16 @@ def segment_table(
         )
     normal, d = normals[best], float(offsets[best])
 
-    # Least-squares refinement on the inliers among all crop points (at most
-    # _REFINE_POINTS of them, evenly spread), twice.
+    # Least-squares refinement on the inliers (at most _REFINE_POINTS of them, evenly
+    # spread), twice; on the ring only when there is one, as the lowest few millimetres of
+    # the object's sides inside the box would tilt and lift the plane.
+    fit_pts = pts if ring is None else pts[ring]
     for _ in range(2):
-        inliers = np.flatnonzero(np.abs(pts @ normal + d) < threshold_m)
+        inliers = np.flatnonzero(np.abs(fit_pts @ normal + d) < threshold_m)
         if inliers.size < 3:
             break
         step = max(1, inliers.size // _REFINE_POINTS)
-        normal, d = _fit_lsq(pts[inliers[::step]])
+        normal, d = _fit_lsq(fit_pts[inliers[::step]])
     if d < 0:
         normal, d = -normal, -d
     if prior is not None and normal @ prior < np.cos(np.radians(max_tilt_deg)):

@@ -36,8 +36,13 @@ def main(out: Path) -> None:
     frames, truth = [], {}
     for i, spec in enumerate(SCENES):
         frame, doc = synth_frame(
-            rng, tilt_deg=TILT_DEG, distance_m=DISTANCE_M, azimuth_deg=180.0,
-            target_base=TARGET_BASE, name=f"{i:06d}", **spec,  # type: ignore[arg-type]
+            rng,
+            tilt_deg=TILT_DEG,
+            distance_m=DISTANCE_M,
+            azimuth_deg=180.0,
+            target_base=TARGET_BASE,
+            name=f"{i:06d}",
+            **spec,  # type: ignore[arg-type]
         )
         frames.append(frame)
         truth[frame.name] = doc["objects"]

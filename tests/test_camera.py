@@ -108,7 +108,10 @@ def test_distortion_bends_rays_away_from_the_pinhole_ones():
 @pytest.mark.parametrize(
     ("intr", "pattern"),
     [
-        (Intrinsics(W, H, np.eye(2)), r"intrinsic matrix must be 3×3 and finite, got shape \(2, 2\)"),
+        (
+            Intrinsics(W, H, np.eye(2)),
+            r"intrinsic matrix must be 3×3 and finite, got shape \(2, 2\)",
+        ),
         (
             Intrinsics(W, H, np.full((3, 3), np.nan)),
             r"intrinsic matrix must be 3×3 and finite",

@@ -89,9 +89,7 @@ def test_quaternion_matches_scipy_and_has_non_negative_w():
         expected = rot.as_quat()  # scipy: [x, y, z, w]
         expected = -expected if expected[3] < 0 else expected
         np.testing.assert_allclose(q, expected, atol=1e-12)
-        np.testing.assert_allclose(
-            Rotation.from_quat(q).as_matrix(), rot.as_matrix(), atol=1e-12
-        )
+        np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), rot.as_matrix(), atol=1e-12)
 
 
 def test_quaternion_of_known_rotations():

@@ -96,9 +96,7 @@ def pose(
             return records
 
         with RecordWriter(out) as writer:
-            status = c.run_frames(
-                cap, cap.names, writer, per_frame, quiet=quiet, label="pose"
-            )
+            status = c.run_frames(cap, cap.names, writer, per_frame, quiet=quiet, label="pose")
         if diag is not None:
             c.note(f"diagnostic pictures in {diag}/")
     raise typer.Exit(status)

@@ -106,9 +106,7 @@ def _run_stage(
         return records
 
     with RecordWriter(out) as writer:
-        return c.run_frames(
-            cap, cap.names, writer, per_frame, quiet=quiet, label=stage
-        )
+        return c.run_frames(cap, cap.names, writer, per_frame, quiet=quiet, label=stage)
 
 
 def crop(
