@@ -218,8 +218,9 @@ def object_blob(
 ) -> np.ndarray | Failure:
     """The object's own blob of cells: the one whose points fill the detection box best.
 
-    Of the closed object-cell blobs, the one whose points' pixel bounding box has the largest
-    IoU with the box wins; a neighbour that reaches into the box is a worse-fitting blob.
+    Of the 8-connected blobs of object cells, the one whose points' pixel bounding box has the
+    largest IoU with the box wins (a neighbour that reaches into the box fits worse); blobs one
+    empty cell from it join (sparse points leave such gaps), and the result is closed (3×3).
 
     Args:
         grid: The BEV grid.
@@ -233,11 +234,13 @@ def object_blob(
     """
     import cv2
 
-    n, labels = cv2.connectedComponents(_close(grid.objects), connectivity=8)
+    # Blobs of the raw cells (a closing would join objects 1 cm apart), best one by IoU, then
+    # the fragments one empty cell away from it (sparse points leave such gaps), closed.
+    n, labels = cv2.connectedComponents(grid.objects, connectivity=8)
     if n <= 1:
         return Failure("no object points above the table inside the box")
     if n == 2:
-        return labels == 1
+        return _close(grid.objects) > 0
     at = labels[rows, cols]
     x0, y0, x1, y1 = tight_xyxy
     box_area = float((x1 - x0) * (y1 - y0))
@@ -254,7 +257,11 @@ def object_blob(
         iou = inter / (box_area + (bx1 - bx0) * (by1 - by0) - inter)
         if iou > best_iou:
             best, best_iou = k, iou
-    return labels == best
+    near = cv2.dilate((labels == best).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    keep = np.zeros(n, dtype=bool)
+    keep[labels[near]] = True
+    keep[0] = False
+    return _close(keep[labels].astype(np.uint8)) > 0
 
 
 def cells_xy_m(grid: BevGrid, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -340,7 +347,8 @@ def fused_footprint(
     on or behind a surface the camera sees: the depth measured at P's pixel is not beyond P.
     Above a shadow cell, P is free space and the camera sees the table behind it,
     ``(k − 1)·z_P`` farther (``k = H / (H − h)``); the test splits that gap in half. Where
-    the camera has no reading at P, the object's own cells decide. The object's own cells
+    the camera has no reading at P, or sees something nearer than P (a neighbour in front),
+    the object's own cells decide. The object's own cells
     on the hole's rim join (its lowest side points count as table).
 
     Args:
@@ -366,7 +374,10 @@ def fused_footprint(
         return Failure("object top is level with or above the camera: cannot remove the shadow")
     k = camera_height_m / (camera_height_m - object_height_m)
     rim = blob & dilate(hole) & ~hole
-    rr, cc = np.nonzero(hole | rim)
+    # Cells under another object's own points belong to that object (a neighbour of the same
+    # height passes the visibility test too).
+    others = (_close(grid.objects) > 0) & ~blob
+    rr, cc = np.nonzero((hole | rim) & ~others)
     xy = cells_xy_m(grid, rr, cc)
     on_table = np.column_stack([xy, np.zeros(len(xy))])
     in_box, _ = seen_through_box(grid, on_table, intrinsics, tight_xyxy)
@@ -378,8 +389,9 @@ def fused_footprint(
     measured = _depth_near(depth_m, project_points(top_cam, intrinsics))
     z_top = top_cam[:, 2]
     allowance = np.maximum(0.5 * (k - 1.0) * z_top, noise_m)
-    # Where the camera has no reading (or P is out of view) the object's own cells decide.
-    unknown = measured <= 0
+    # P seen on a surface: footprint. Seen through (the table behind it): shadow. Hidden
+    # behind something nearer (a neighbour), or no reading: the object's own cells decide.
+    unknown = (measured <= 0) | (measured < z_top - allowance)
     keep[shadow_test] = np.where(
         unknown, blob[rr[shadow_test], cc[shadow_test]], measured <= z_top + allowance
     )

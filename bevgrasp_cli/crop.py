@@ -49,6 +49,37 @@ def widen_box(
     return (max(x0 - mx, 0), max(y0 - my, 0), min(x1 + mx, width), min(y1 + my, height))
 
 
+def auto_stride(
+    depth_window_m: np.ndarray,
+    focal_px: float,
+    resolution_m: float,
+    *,
+    points_per_cell: float = 1.5,
+    obliquity: float = 1.5,
+) -> int:
+    """The coarsest pixel stride that still puts ``points_per_cell`` points in a BEV cell.
+
+    A pixel at depth z covers about ``z / f`` metres, stretched by ``obliquity`` on a table
+    seen at a slant; the share of pixels with a reading thins the points further. The
+    estimate uses a 4×-subsampled view of the window.
+
+    Args:
+        depth_window_m: (h, w) depth of the crop window, metres, 0 = no reading.
+        focal_px: Focal length, pixels.
+        resolution_m: BEV cell size δ, metres.
+        points_per_cell: Points wanted per cell on the table.
+        obliquity: Stretch of a pixel's footprint on the table.
+    """
+    sample = depth_window_m[::4, ::4]
+    valid = sample[sample > 0]
+    if valid.size == 0:
+        return 1
+    share = valid.size / sample.size
+    pixel_m = float(np.median(valid)) / focal_px * obliquity
+    per_cell_at_1 = share * (resolution_m / pixel_m) ** 2
+    return max(1, int(np.sqrt(per_cell_at_1 / points_per_cell)))
+
+
 def frustum_crop(
     depth_m: np.ndarray,
     intrinsics: Intrinsics,
@@ -58,6 +89,7 @@ def frustum_crop(
     min_margin_px: int = 12,
     near_m: float = 0.1,
     far_m: float = 3.0,
+    stride: int = 1,
 ) -> Crop | Failure:
     """Cut the points inside a (widened) detection box with depth in ``[near_m, far_m]``.
 
@@ -69,6 +101,7 @@ def frustum_crop(
         min_margin_px: The least widening on each side, pixels.
         near_m: Nearest depth kept, metres (eq. 13's Z_near).
         far_m: Farthest depth kept, metres (eq. 13's Z_far).
+        stride: Keep every ``stride``-th pixel along each axis (see :func:`auto_stride`).
 
     Returns:
         A :class:`Crop`, or a :class:`Failure` when the box lies outside the image or holds
@@ -83,9 +116,11 @@ def frustum_crop(
     tight = (max(x0, 0), max(y0, 0), min(x1, w), min(y1, h))
     box = widen_box(tight, w, h, margin=margin, min_margin_px=min_margin_px)
     bx0, by0, bx1, by1 = box
-    window = depth_m[by0:by1, bx0:bx1]
+    window = depth_m[by0:by1:stride, bx0:bx1:stride]
     valid = (window >= near_m) & (window <= far_m)
     vv, uu = np.nonzero(valid)
+    vv *= stride
+    uu *= stride
     if vv.size == 0:
         return Failure(
             f"box {list(bbox_xyxy)} holds no depth readings between {near_m} and {far_m} m"

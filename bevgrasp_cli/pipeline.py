@@ -13,13 +13,14 @@ from enum import StrEnum
 import numpy as np
 
 from bevgrasp_cli import bev, pose
-from bevgrasp_cli.crop import Crop, frustum_crop
+from bevgrasp_cli.crop import Crop, auto_stride, frustum_crop
 from bevgrasp_cli.errors import PipelineError
 from bevgrasp_cli.segment import segment_table, split_points, table_normal_camera
 from bevgrasp_cli.transforms import invert_transform, transform_points
 from bevgrasp_cli.types import Detection, Failure, Frame, Grasp, Gripper, Method, Plane
 
 _HEIGHT_PERCENTILE = 95.0
+_FULL_DENSITY_PX = 64 * 64
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,9 @@ class PipelineConfig:
         far_m: Farthest depth kept.
         gripper: The gripper the grasps are for.
         seed: RANSAC seed.
+        stride: Pixel stride of the crop; None keeps every pixel of boxes up to 64×64 and
+            otherwise picks the coarsest stride that still gives the BEV grid enough points
+            (:func:`~bevgrasp_cli.crop.auto_stride`).
     """
 
     method: Method = Method.FUSED
@@ -45,6 +49,7 @@ class PipelineConfig:
     far_m: float = 3.0
     gripper: Gripper = field(default_factory=Gripper)
     seed: int = 0
+    stride: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("resolution_m", "plane_threshold_m", "near_m", "far_m"):
@@ -52,6 +57,8 @@ class PipelineConfig:
                 raise PipelineError(f"{name} must be positive, got {getattr(self, name)}")
         if self.far_m <= self.near_m:
             raise PipelineError(f"far_m ({self.far_m}) must exceed near_m ({self.near_m})")
+        if self.stride is not None and self.stride < 1:
+            raise PipelineError(f"stride must be at least 1, got {self.stride}")
         if not 0 <= self.margin <= 3:
             raise PipelineError(f"margin must be between 0 and 3, got {self.margin}")
 
@@ -116,6 +123,15 @@ def grasp_object(
     def fail(reason: str, **partial: object) -> ObjectResult:
         return ObjectResult(detection, Failure(reason), **partial)  # type: ignore[arg-type]
 
+    stride = config.stride
+    if stride is None:
+        # Small objects are cheap and need every pixel for their yaw; large ones are thinned.
+        x0, y0, x1, y1 = (int(v) for v in detection.bbox_xyxy)
+        window = frame.depth_m[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)]
+        focal = 0.5 * (frame.intrinsics.fx + frame.intrinsics.fy)
+        stride = 1
+        if window.size > _FULL_DENSITY_PX:
+            stride = auto_stride(window, focal, config.resolution_m)
     crop = frustum_crop(
         frame.depth_m,
         frame.intrinsics,
@@ -123,6 +139,7 @@ def grasp_object(
         margin=config.margin,
         near_m=config.near_m,
         far_m=config.far_m,
+        stride=stride,
     )
     if isinstance(crop, Failure):
         return fail(crop.reason)
@@ -216,7 +233,7 @@ def grasp_object(
     if config.method is Method.NEGATIVE:
         shape = pose.footprint_shape(mask, grid, points_xy_m=own_xy)
     else:
-        top = obj_height[in_region] > object_height_m - 2.0 * config.plane_threshold_m
+        top = obj_height[in_region] > object_height_m - config.plane_threshold_m
         shape = pose.footprint_shape(
             mask, grid, points_xy_m=own_xy, top_xy_m=own_xy[top], coverage=coverage
         )

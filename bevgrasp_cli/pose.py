@@ -4,11 +4,13 @@ Grasp frame (``docs/conventions.md``): origin midway between the fingertips, z =
 (down, along the inverse table normal), x = the direction the fingers close along (the
 footprint's minor axis), y = z × x.
 
-Yaw: eq. 20 gives the principal axis of an elongated footprint. Square and round footprints
-have isotropic second moments; for those the minimum-area rectangle decides: a footprint that
-fills its rectangle is square (its sides give the yaw, modulo 90°), one that does not is round
-(yaw is free: the fingers then close across the line from the robot base to the object, or
-along the plane x axis when the base is unknown, and the record says ``yaw_defined: false``).
+Yaw: eq. 20 gives the principal axis of an elongated footprint, but square and round
+footprints have isotropic second moments. With the object's top-face points at hand, their
+convex hull decides first: a hull that fills ≥ 90 % of its minimum-area rectangle is a
+rectangle, whose sides give the axes exactly (square when its sides differ by < 15 %: yaw
+modulo 90°); otherwise eq. 20 on the points, and an isotropic one is round (yaw is free: the
+fingers then close across the line from the robot base to the object, or along the plane x
+axis when the base is unknown, and the record says ``yaw_defined: false``).
 
 Grasp height rule: the grasp centre sits at half the object's height, raised where needed so
 that the palm stays ``clearance_m`` above the object's top (tall objects are held near their
@@ -26,7 +28,8 @@ from bevgrasp_cli.bev import BevGrid
 from bevgrasp_cli.types import Failure, Gripper
 
 _ISOTROPIC_RATIO = 0.8
-_SQUARE_FILL = 0.9
+_RECT_FILL = 0.9
+_SQUARE_ASPECT = 1.15
 _MIN_TIP_HEIGHT_M = 0.005
 _MIN_OVERLAP_M = 0.01
 
@@ -83,6 +86,34 @@ def _principal_axis(mu20: float, mu02: float, mu11: float) -> tuple[float, float
     return float(theta), float(mean + spread), float(mean - spread)
 
 
+def _refine_rectangle_angle(points_xy: np.ndarray, theta: float, spacing_m: float) -> float:
+    """Refine a rectangle's side angle (radians) by line fits to the points along its sides.
+
+    The minimum-area rectangle of sampled points is only as good as the sampling (a pixel
+    over a side's length); a least-squares direction of the band of points along each side
+    averages the staircase out.
+    """
+    corrections, weights = [], []
+    band = 1.2 * spacing_m
+    for base in (theta, theta + 0.5 * np.pi):
+        normal = np.array([-np.sin(base), np.cos(base)])
+        across = points_xy @ normal
+        for edge in (across.min(), across.max()):
+            sel = np.abs(across - edge) < band
+            if np.count_nonzero(sel) < 8:
+                continue
+            q = points_xy[sel] - points_xy[sel].mean(axis=0)
+            cov = q.T @ q
+            phi = 0.5 * np.arctan2(2.0 * cov[0, 1], cov[0, 0] - cov[1, 1])
+            delta = (phi - base + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+            if abs(delta) < np.radians(10.0):
+                corrections.append(delta)
+                weights.append(np.count_nonzero(sel))
+    if not weights:
+        return theta
+    return theta + float(np.average(corrections, weights=weights))
+
+
 def footprint_shape(
     mask: np.ndarray,
     grid: BevGrid,
@@ -93,10 +124,10 @@ def footprint_shape(
 ) -> FootprintShape | Failure:
     """Centre, axes and extents of a footprint.
 
-    The centre is always the centroid of the footprint cells (eq. 18–19). Without points, the
-    axis is eq. 20 on the cells, as the paper does. With the object's own points, the axis is
-    eq. 20 on the top-face points (continuous, free of the grid's staircase), and an isotropic
-    top face is told square or round by how well it fills its minimum-area rectangle.
+    The centre is always the centroid of the footprint cells (eq. 18–19). Without top-face
+    points, the axis is eq. 20 on the cells, as the paper does. With them, a rectangular top
+    face (its hull fills its minimum-area rectangle) gives its sides as the axes, and any other
+    gets eq. 20 on the points (continuous, free of the grid's staircase), round if isotropic.
 
     Args:
         mask: (rows, cols) bool footprint in ``grid``.
@@ -122,17 +153,20 @@ def footprint_shape(
     cells_xy = grid.origin_xy_m + (np.column_stack([cc, rr]) + 0.5) * delta
     kind = ShapeKind.ELONGATED
     if top_xy_m is not None and len(top_xy_m) >= 20:
-        d = top_xy_m - top_xy_m.mean(axis=0)
-        cov = d.T @ d / len(d)
-        theta, lam1, lam2 = _principal_axis(cov[0, 0], cov[1, 1], cov[0, 1])
-        if lam2 > _ISOTROPIC_RATIO * lam1:
-            hull = cv2.convexHull(top_xy_m.astype(np.float32))
-            (_, _), (w, h), angle_deg = cv2.minAreaRect(hull)
-            hull_area = cv2.contourArea(hull)
-            if w * h > 0 and hull_area / (w * h) >= _SQUARE_FILL:
+        hull = cv2.convexHull(top_xy_m.astype(np.float32))
+        (_, _), (w, h), angle_deg = cv2.minAreaRect(hull)
+        if w * h > 0 and cv2.contourArea(hull) / (w * h) >= _RECT_FILL:
+            # A rectangular top face: its minimum-area rectangle gives the axes exactly,
+            # however unevenly the points are spread over it.
+            theta = float(np.radians(angle_deg if w >= h else angle_deg + 90.0))
+            theta = _refine_rectangle_angle(top_xy_m, theta, np.sqrt(w * h / len(top_xy_m)))
+            if max(w, h) < _SQUARE_ASPECT * min(w, h):
                 kind = ShapeKind.SQUARE
-                theta = float(np.radians(angle_deg))
-            else:
+        else:
+            d = top_xy_m - top_xy_m.mean(axis=0)
+            cov = d.T @ d / len(d)
+            theta, lam1, lam2 = _principal_axis(cov[0, 0], cov[1, 1], cov[0, 1])
+            if lam2 > _ISOTROPIC_RATIO * lam1:
                 kind = ShapeKind.ROUND
     else:
         theta, lam1, lam2 = _principal_axis(
