@@ -172,11 +172,12 @@ def grasp_object(
     )
     T_camera_plane = bev.plane_frame(plane, x_hint)
     T_plane_camera = invert_transform(T_camera_plane)
-    pts_plane = transform_points(T_plane_camera, crop.points_camera.astype(np.float64))
-    grid = bev.bev_grid(
-        pts_plane[table, :2], pts_plane[above, :2], T_camera_plane, resolution_m=config.resolution_m
-    )
-    obj_row, obj_col = grid.cells_of(pts_plane[above, :2])
+    # Plane-frame (x, y) of every crop point (float32 is ample at the millimetre scale).
+    R_pc = T_plane_camera[:2, :3].astype(np.float32)
+    xy = crop.points_camera @ R_pc.T + T_plane_camera[:2, 3].astype(np.float32)
+    obj_xy = xy[above]
+    grid = bev.bev_grid(xy[table], obj_xy, T_camera_plane, resolution_m=config.resolution_m)
+    obj_row, obj_col = grid.cells_of(obj_xy)
     obj_height = height[above]
 
     coverage = None
@@ -229,7 +230,7 @@ def grasp_object(
         return fail(mask.reason, **partial)
     partial["footprint"] = mask
     # Centre from the footprint; extents and top face from the object's own points.
-    own_xy = pts_plane[above, :2][in_region]
+    own_xy = obj_xy[in_region].astype(np.float64)
     if config.method is Method.NEGATIVE:
         shape = pose.footprint_shape(mask, grid, points_xy_m=own_xy)
     else:

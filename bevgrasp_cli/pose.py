@@ -240,7 +240,7 @@ def T_plane_grasp_from(
     """(4, 4) top grasp in the plane frame: z down, x = closing direction, at ``height_m``."""
     x = np.array([closing_xy[0], closing_xy[1], 0.0])
     z = np.array([0.0, 0.0, -1.0])
-    y = np.cross(z, x)
+    y = np.array([x[1], -x[0], 0.0])  # z × x for z = (0, 0, −1)
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2] = x, y, z
     T[:3, 3] = [centre_xy_m[0], centre_xy_m[1], height_m]
