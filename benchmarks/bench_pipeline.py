@@ -89,6 +89,7 @@ def accuracy(seed: int, count: int, tilt_deg: float, retention: float = 1.0) -> 
     for method in Method:
         cfg = PipelineConfig(method=method)
         c_err, y_err, w_err, ms, fails = [], [], [], [], 0
+        reasons: dict[str, int] = {}
         for frame, objs in frames:
             for k, obj in enumerate(objs):
                 det = Detection(frame.name, k, obj["class"], 1.0, tuple(obj["bbox_xyxy"]))
@@ -97,6 +98,9 @@ def accuracy(seed: int, count: int, tilt_deg: float, retention: float = 1.0) -> 
                 ms.append((time.perf_counter() - t0) * 1e3)
                 if not isinstance(res.outcome, Grasp):
                     fails += 1
+                    reasons[res.outcome.reason.split(":")[0]] = (
+                        reasons.get(res.outcome.reason.split(":")[0], 0) + 1
+                    )
                     continue
                 c, y, w = errors(res.outcome, obj)
                 c_err.append(c)
@@ -113,8 +117,43 @@ def accuracy(seed: int, count: int, tilt_deg: float, retention: float = 1.0) -> 
             "width_mm_median": pct(w_err, 50),
             "width_abs_mm_p90": pct([abs(w) for w in w_err], 90),
             "backend_ms_median": statistics.median(ms),
+            "failure_reasons": reasons,
         }
     return out
+
+
+def detector_recall(seed: int, count: int, tilt_deg: float) -> dict:
+    """The geometric detector on the accuracy scenes: share of objects found (IoU ≥ 0.5)."""
+    from bevgrasp_cli.detect import detect_geometric
+
+    found = total = extra = 0
+    ms = []
+    for frame, objs in scenes(seed, count, tilt_deg):
+        t0 = time.perf_counter()
+        dets = detect_geometric(frame)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        boxes = [] if isinstance(dets, Failure) else [d.bbox_xyxy for d in dets]
+        matched = set()
+        for obj in objs:
+            total += 1
+            ious = [_iou(b, obj["bbox_xyxy"]) for b in boxes]
+            if ious and max(ious) >= 0.5:
+                found += 1
+                matched.add(int(np.argmax(ious)))
+        extra += len(boxes) - len(matched)
+    return {
+        "objects": total,
+        "recall": found / total,
+        "unmatched_boxes": extra,
+        "ms_per_frame_median": statistics.median(ms),
+    }
+
+
+def _iou(a, b) -> float:
+    iw = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
 def backend_timing(seed: int, count: int, repeats: int = 20) -> dict:
@@ -287,7 +326,8 @@ def main() -> None:
                 f"{tilt:5.0f} {m:>9} {r['objects']:5d} {r['failures']:4d} "
                 f"{r['centre_mm_median']:8.2f} /{r['centre_mm_p90']:7.2f} "
                 f"{r['yaw_deg_median']:6.2f} /{r['yaw_deg_p90']:6.2f} "
-                f"{r['width_mm_median']:8.2f} /{r['width_abs_mm_p90']:6.2f}"
+                f"{r['width_mm_median']:8.2f} /{r['width_abs_mm_p90']:6.2f}  "
+                f"{r['failure_reasons'] or ''}"
             )
     print("## Sparse points (tilt 40°, fused): retention → centre mm median/p90, failures")
     report["retention"] = {}
@@ -297,6 +337,16 @@ def main() -> None:
         print(
             f"  {ret:4.0%}: {acc['centre_mm_median']:.2f} / {acc['centre_mm_p90']:.2f} mm, "
             f"yaw {acc['yaw_deg_median']:.2f}°, {acc['failures']} of {acc['objects']} failed"
+        )
+
+    print("## Geometric detector (IoU ≥ 0.5 with the true box)")
+    report["detector"] = {}
+    for tilt in (40.0, 0.0):
+        dr = detector_recall(args.seed, args.scenes, tilt)
+        report["detector"][f"tilt_{tilt:g}"] = dr
+        print(
+            f"  tilt {tilt:2.0f}°: recall {dr['recall']:.1%} of {dr['objects']} objects, "
+            f"{dr['unmatched_boxes']} unmatched boxes, {dr['ms_per_frame_median']:.1f} ms/frame"
         )
 
     print("## Backend time per object (crop → segment → bev → pose, one thread)")
