@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from bevgrasp_cli.errors import PipelineError
+from bevgrasp_cli.transforms import check_transform, invert_transform
 from bevgrasp_cli.types import Frame, Intrinsics
 
 PLACEMENT_X_M = (0.35, 0.65)
@@ -142,13 +143,6 @@ class RenderResult:
     depth_m: np.ndarray
     instance: np.ndarray
     depth_exact_m: np.ndarray
-
-
-def _check_transform(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise PipelineError(f"{name} must be a finite (4, 4) transform, got shape {T.shape}")
-    return T
 
 
 def _pose_xy_yaw(x: float, y: float, yaw_rad: float) -> np.ndarray:
@@ -363,7 +357,7 @@ def render(
     Returns:
         The images; see :class:`RenderResult`.
     """
-    T = _check_transform(T_base_camera, "T_base_camera")
+    T = check_transform(T_base_camera, name="T_base_camera")
     if intrinsics.distortion is not None and np.any(np.asarray(intrinsics.distortion) != 0):
         raise PipelineError("render supports undistorted pinhole intrinsics only")
     H, W = intrinsics.height, intrinsics.width
@@ -387,7 +381,7 @@ def render(
             closer = ok & (t < best_t)
             best_t = np.where(closer, t, best_t)
             surf[closer] = code
-    T_camera_base = np.linalg.inv(T)
+    T_camera_base = invert_transform(T)
     for i, obj in enumerate(scene.objects):
         window = _bbox_slice(obj, T_camera_base, intrinsics)
         if window is None:
@@ -555,11 +549,11 @@ def truth_objects(
         when not visible), "T_base_object", "T_camera_object" (4 × 4 nested lists),
         "size" ([x, y, z] metres), "visible_px", "color_rgb"}``.
     """
-    T = _check_transform(T_base_camera, "T_base_camera")
+    T = check_transform(T_base_camera, name="T_base_camera")
     instance = np.asarray(instance)
     if instance.shape != (shape := (intrinsics.height, intrinsics.width)):
         raise PipelineError(f"instance must be {shape} like the camera, got {instance.shape}")
-    T_camera_base = np.linalg.inv(T)
+    T_camera_base = invert_transform(T)
     records = []
     for i, obj in enumerate(scene.objects):
         vs, us = np.nonzero(instance == i)
@@ -625,7 +619,7 @@ def scene_from_truth(doc: dict[str, Any]) -> Scene:
             T = rec.get("T_base_object")
             if T is None:  # a capture's truth may hold the camera-frame pose only
                 T = np.asarray(doc["camera"]["T_base_camera"]) @ np.asarray(rec["T_camera_object"])
-            T = _check_transform(T, "T_base_object")
+            T = check_transform(T, name="T_base_object")
             rgb = tuple(int(c) for c in rec.get("color_rgb", (128, 128, 128)))
             objects.append(SceneObject(ObjectKind(rec["class"]), size, T, (rgb[0], rgb[1], rgb[2])))
         s = doc.get("scene", {})

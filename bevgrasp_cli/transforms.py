@@ -31,11 +31,23 @@ def check_transform(T: object, *, name: str = "transform", tol: float = 1e-3) ->
         raise PipelineError(f"{name} must be 4×4, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise PipelineError(f"{name} holds non-finite numbers")
+    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-6):
+        raise PipelineError(
+            f"{name} is not a rigid transform: its last row must be [0, 0, 0, 1], "
+            f"got {arr[3].tolist()}"
+        )
     R = arr[:3, :3]
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
-        raise PipelineError(f"{name} must end with the row 0 0 0 1, got {arr[3].tolist()}")
-    if not np.allclose(R.T @ R, np.eye(3), atol=tol) or abs(np.linalg.det(R) - 1.0) > tol:
-        raise PipelineError(f"{name} is not a rigid transform: its rotation is not orthonormal")
+    error = float(np.abs(R @ R.T - np.eye(3)).max())
+    if error > tol:
+        raise PipelineError(
+            f"{name} is not a rigid transform: its rotation part is not orthonormal "
+            f"(max |R·Rᵀ − I| = {error:.3g}, tolerance {tol:g})"
+        )
+    det = float(np.linalg.det(R))
+    if det <= 0.0:
+        raise PipelineError(
+            f"{name} is not a rigid transform: det(R) = {det:.3g}, must be +1 (not a mirror)"
+        )
     return arr
 
 

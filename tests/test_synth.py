@@ -409,7 +409,7 @@ def test_scene_from_truth_rejects_malformed_documents():
 
 
 def test_render_rejects_bad_inputs():
-    with pytest.raises(PipelineError, match=r"T_base_camera must be a finite \(4, 4\) transform"):
+    with pytest.raises(PipelineError, match=r"T_base_camera must be 4×4, got shape \(3, 3\)"):
         render(Scene(), SMALL, np.eye(3))
     distorted = Intrinsics(160, 120, SMALL.K, np.array([0.1, 0, 0, 0, 0]))
     with pytest.raises(PipelineError, match="undistorted pinhole"):

@@ -146,7 +146,10 @@ def test_check_transform_accepts_and_normalises():
         (np.full((4, 4), np.nan), r"T_x holds non-finite numbers"),
         (np.diag([2.0, 2.0, 2.0, 1.0]), r"T_x is not a rigid transform"),
         (np.diag([1.0, 1.0, -1.0, 1.0]), r"T_x is not a rigid transform"),
-        (np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1.0]]), r"row 0 0 0 1"),
+        (
+            np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1.0]]),
+            r"last row must be \[0, 0, 0, 1\]",
+        ),
     ],
 )
 def test_check_transform_rejects(value, pattern):

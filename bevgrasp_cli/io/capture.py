@@ -29,7 +29,8 @@ from typing import Any, TypeGuard
 
 import numpy as np
 
-from bevgrasp_cli.errors import ReaderError
+from bevgrasp_cli.errors import PipelineError, ReaderError
+from bevgrasp_cli.transforms import check_transform
 from bevgrasp_cli.types import Frame, Intrinsics
 
 DEFAULT_DEPTH_SCALE = 0.001
@@ -112,24 +113,10 @@ def _check_matrix(value: object, where: str, key: str, rows: int, cols: int) -> 
 
 def _check_rigid(T: np.ndarray, where: str) -> np.ndarray:
     """Check that a (4, 4) float64 array is a rigid transform (rotation + translation)."""
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-6):
-        raise ReaderError(
-            f"{where} is not a rigid transform: its last row must be [0, 0, 0, 1], "
-            f"got {T[3].tolist()}"
-        )
-    R = T[:3, :3]
-    error = float(np.abs(R @ R.T - np.eye(3)).max())
-    if error > RIGID_TOLERANCE:
-        raise ReaderError(
-            f"{where} is not a rigid transform: its rotation part is not orthonormal "
-            f"(max |R·Rᵀ − I| = {error:.3g}, tolerance {RIGID_TOLERANCE:g})"
-        )
-    det = float(np.linalg.det(R))
-    if det <= 0.0:
-        raise ReaderError(
-            f"{where} is not a rigid transform: det(R) = {det:.3g}, must be +1 (not a mirror)"
-        )
-    return T
+    try:
+        return check_transform(T, name=where, tol=RIGID_TOLERANCE)
+    except PipelineError as err:
+        raise ReaderError(str(err)) from err
 
 
 def _load_json_object(path: Path, where: str) -> dict[str, Any]:
