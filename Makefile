@@ -30,10 +30,14 @@ $(STAMP): pyproject.toml
 
 demo: setup
 	@mkdir -p out/demo
+	@# sample_data/ (camera tilted 40°), sample_data/topdown/ (0°) and sample_data/steep/ (50°)
 	$(BIN)/bevgrasp pose sample_data --diag out/demo/diag --out out/demo/grasps.jsonl
+	$(BIN)/bevgrasp pose sample_data/topdown --diag out/demo/topdown --out out/demo/topdown.jsonl
+	$(BIN)/bevgrasp pose sample_data/steep --diag out/demo/steep --out out/demo/steep.jsonl
 	@echo
-	@echo "grasps:   out/demo/grasps.jsonl ($$(wc -l < out/demo/grasps.jsonl) records)"
-	@echo "pictures: out/demo/diag/ (NAME.png: boxes and grasps; NAME_objK_bev.png: BEV grids)"
+	@echo "grasps (JSON Lines, robot base frame): out/demo/grasps.jsonl, topdown.jsonl, steep.jsonl"
+	@echo "pictures: out/demo/diag/, out/demo/topdown/, out/demo/steep/"
+	@echo "  (NAME.png: boxes, grasp centres, closing axes and jaw widths; NAME_objK_bev.png: BEV grids)"
 
 test: setup
 	$(PY) -m pytest -q

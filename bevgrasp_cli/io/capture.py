@@ -716,12 +716,13 @@ def _depth_units(depth_m: np.ndarray, depth_scale: float) -> np.ndarray:
     return np.where(fits, units, 0).astype(np.uint16)
 
 
-def _encode_png(image: np.ndarray, what: str) -> bytes:
+def _encode(image: np.ndarray, what: str, suffix: str = ".png") -> bytes:
     import cv2
 
-    ok, buffer = cv2.imencode(".png", image)
+    params = [cv2.IMWRITE_JPEG_QUALITY, 92] if suffix == ".jpg" else []
+    ok, buffer = cv2.imencode(suffix, image, params)
     if not ok:
-        raise ReaderError(f"cannot encode {what} as PNG")
+        raise ReaderError(f"cannot encode {what} as {suffix[1:].upper()}")
     return buffer.tobytes()
 
 
@@ -731,15 +732,15 @@ def _write_json(path: Path, data: Any) -> None:
         file.write("\n")
 
 
-def _write_frame(folder: Path, frame: Frame, depth_scale: float) -> None:
+def _write_frame(folder: Path, frame: Frame, depth_scale: float, color_suffix: str) -> None:
     import cv2
 
     bgr = cv2.cvtColor(np.ascontiguousarray(frame.color), cv2.COLOR_RGB2BGR)
-    (folder / "color" / f"{frame.name}.png").write_bytes(
-        _encode_png(bgr, f"the colour of frame {frame.name!r}")
+    (folder / "color" / f"{frame.name}{color_suffix}").write_bytes(
+        _encode(bgr, f"the colour of frame {frame.name!r}", color_suffix)
     )
     (folder / "depth" / f"{frame.name}.png").write_bytes(
-        _encode_png(_depth_units(frame.depth_m, depth_scale), f"the depth of frame {frame.name!r}")
+        _encode(_depth_units(frame.depth_m, depth_scale), f"the depth of frame {frame.name!r}")
     )
 
 
@@ -749,6 +750,7 @@ def _write_tree(
     T_base_camera: np.ndarray | None,
     truth: Mapping[str, dict[str, Any]],
     depth_scale: float,
+    color_suffix: str,
 ) -> None:
     _write_json(folder / "camera.json", _intrinsics_to_json(frames[0].intrinsics, depth_scale))
     if T_base_camera is not None:
@@ -756,7 +758,7 @@ def _write_tree(
     (folder / "color").mkdir()
     (folder / "depth").mkdir()
     for frame in frames:
-        _write_frame(folder, frame, depth_scale)
+        _write_frame(folder, frame, depth_scale, color_suffix)
     if truth:
         (folder / "truth").mkdir()
         for name, document in truth.items():
@@ -786,6 +788,7 @@ def write_capture(
     *,
     depth_scale: float = DEFAULT_DEPTH_SCALE,
     overwrite: bool = False,
+    color_format: str = "png",
 ) -> None:
     """Write frames as a capture folder, whole or not at all.
 
@@ -796,7 +799,7 @@ def write_capture(
         folder: The capture folder to create.
         frames: Frames sharing one set of intrinsics (written to camera.json) and one
             ``T_base_camera`` (written to extrinsics.json unless None). ``color`` (H, W, 3)
-            uint8 RGB goes to ``color/NAME.png``; ``depth_m`` (H, W) float metres goes to
+            uint8 RGB goes to ``color/NAME.png`` (or ``.jpg``); ``depth_m`` (H, W) float metres goes to
             ``depth/NAME.png`` as uint16 ``round(depth_m / depth_scale)``, with 0, NaN,
             negative and too-large values written as 0 (no reading).
         truth: Optional ground truth per frame name: a list of objects as in
@@ -804,6 +807,7 @@ def write_capture(
             ``"T_camera_object"``, ``"size"``, other keys); numpy arrays become lists.
         depth_scale: Metres per depth unit, written to camera.json.
         overwrite: Replace ``folder`` whole when it exists and is not empty.
+        color_format: ``"png"`` (lossless) or ``"jpg"`` (quality 92, a tenth of the size).
 
     Raises:
         ReaderError: No frames, frames that differ in intrinsics or T_base_camera, wrong
@@ -812,6 +816,8 @@ def write_capture(
     """
     import shutil
 
+    if color_format not in ("png", "jpg"):
+        raise ReaderError(f"color_format must be 'png' or 'jpg', got {color_format!r}")
     folder = Path(folder).absolute()
     frames = list(frames)
     depth_scale = _check_positive_real(depth_scale, "write_capture", "depth_scale")
@@ -826,7 +832,7 @@ def write_capture(
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
         staging.mkdir()
-        _write_tree(staging, frames, T_base_camera, documents, depth_scale)
+        _write_tree(staging, frames, T_base_camera, documents, depth_scale, f".{color_format}")
         _move_into_place(staging, folder)
     except OSError as err:
         raise ReaderError(f"cannot write capture folder {folder}: {err}") from err

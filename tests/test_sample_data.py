@@ -1,0 +1,52 @@
+"""The shipped sample_data/ captures read, and `bevgrasp pose` gets their objects right."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from bevgrasp_cli.cli.app import app
+from bevgrasp_cli.io.capture import open_capture
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
+CAPTURES = [SAMPLE, SAMPLE / "topdown", SAMPLE / "steep"]
+
+
+def _iou(a: list[int], b: list[int]) -> float:
+    iw = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def test_sample_data_is_small() -> None:
+    size = sum(p.stat().st_size for p in SAMPLE.rglob("*") if p.is_file())
+    assert size < 5 * 2**20
+
+
+@pytest.mark.parametrize("capture", CAPTURES, ids=lambda p: p.name)
+def test_pose_on_sample_data_matches_the_truth(capture: Path) -> None:
+    cap = open_capture(capture)
+    assert cap.T_base_camera is not None and len(cap.names) >= 2
+    result = CliRunner().invoke(app, ["pose", str(capture), "-q"])
+    assert result.exit_code == 0, result.stderr
+    grasps = [json.loads(line) for line in result.stdout.splitlines()]
+    checked = 0
+    for name in cap.names:
+        truth = cap.truth(name)
+        assert truth is not None
+        mine = [g for g in grasps if g["frame"] == name]
+        for obj in truth:
+            if obj.bbox_xyxy is None or obj.T_base_object is None:
+                continue
+            best = max(mine, key=lambda g: _iou(g["bbox_xyxy"], list(obj.bbox_xyxy)))
+            if _iou(best["bbox_xyxy"], list(obj.bbox_xyxy)) < 0.7:
+                continue  # merged with a touching neighbour by the geometric detector
+            error = np.linalg.norm(np.array(best["position"][:2]) - obj.T_base_object[:2, 3])
+            assert error < 0.003, (name, obj.class_name, error)
+            checked += 1
+    assert checked >= len(cap.names)
