@@ -799,9 +799,9 @@ def write_capture(
         folder: The capture folder to create.
         frames: Frames sharing one set of intrinsics (written to camera.json) and one
             ``T_base_camera`` (written to extrinsics.json unless None). ``color`` (H, W, 3)
-            uint8 RGB goes to ``color/NAME.png`` (or ``.jpg``); ``depth_m`` (H, W) float metres goes to
-            ``depth/NAME.png`` as uint16 ``round(depth_m / depth_scale)``, with 0, NaN,
-            negative and too-large values written as 0 (no reading).
+            uint8 RGB goes to ``color/NAME.png`` (or ``.jpg``); ``depth_m`` (H, W) float
+            metres goes to ``depth/NAME.png`` as uint16 ``round(depth_m / depth_scale)``,
+            with 0, NaN, negative and too-large values written as 0 (no reading).
         truth: Optional ground truth per frame name: a list of objects as in
             ``truth/NAME.json`` (``"class"``, ``"bbox_xyxy"``, ``"T_base_object"`` or
             ``"T_camera_object"``, ``"size"``, other keys); numpy arrays become lists.
