@@ -620,11 +620,11 @@ def test_failure_while_writing_leaves_no_partial_folder(
     real_write_frame = capture_module._write_frame
     calls = []
 
-    def failing_write_frame(folder: Path, frame: Frame, depth_scale: float) -> None:
+    def failing_write_frame(folder: Path, frame: Frame, depth_scale: float, suffix: str) -> None:
         calls.append(frame.name)
         if len(calls) == 2:
             raise OSError(28, "No space left on device")
-        real_write_frame(folder, frame, depth_scale)
+        real_write_frame(folder, frame, depth_scale, suffix)
 
     monkeypatch.setattr(capture_module, "_write_frame", failing_write_frame)
     with pytest.raises(ReaderError, match=r"cannot write capture folder .*No space left"):
