@@ -702,3 +702,21 @@ def test_real_posecnn_capture_reads_with_its_depth_scale() -> None:
         assert median < 3.0
         assert depth.max() < 4.0
         assert capture.truth(name) is None
+
+
+def test_write_capture_with_jpeg_colour_reads_back_close(tmp_path: Path) -> None:
+    rng = np.random.default_rng(21)
+    frames = [make_frame(n, rng) for n in "ab"]
+    h, w = frames[0].color.shape[:2]
+    smooth = np.zeros((h, w, 3), np.uint8)  # JPEG is for photographs, not for noise
+    smooth[..., 0] = np.linspace(0, 255, w, dtype=np.uint8)[None, :]
+    smooth[..., 1] = np.linspace(0, 255, h, dtype=np.uint8)[:, None]
+    frames = [Frame(f.name, smooth, f.depth_m, f.intrinsics) for f in frames]
+    write_capture(tmp_path / "cap", frames, color_format="jpg")
+    assert sorted(p.name for p in (tmp_path / "cap" / "color").iterdir()) == ["a.jpg", "b.jpg"]
+    cap = open_capture(tmp_path / "cap")
+    back = cap.read("a")
+    assert back.color.shape == frames[0].color.shape
+    assert np.abs(back.color.astype(int) - smooth.astype(int)).mean() < 3
+    with pytest.raises(ReaderError, match="color_format must be 'png' or 'jpg'"):
+        write_capture(tmp_path / "other", frames, color_format="tiff")
