@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bevgrasp_cli.errors import ReaderError
-from bevgrasp_cli.io import capture as capture_module
+from bevgrasp_cli.io import capture_write as capture_write_module
 from bevgrasp_cli.io.capture import (
     Capture,
     TruthObject,
@@ -617,7 +617,7 @@ def test_failure_while_writing_leaves_no_partial_folder(
 ) -> None:
     rng = np.random.default_rng(12)
     frames = [make_frame(n, rng) for n in "abc"]
-    real_write_frame = capture_module._write_frame
+    real_write_frame = capture_write_module._write_frame
     calls = []
 
     def failing_write_frame(folder: Path, frame: Frame, depth_scale: float, suffix: str) -> None:
@@ -626,14 +626,14 @@ def test_failure_while_writing_leaves_no_partial_folder(
             raise OSError(28, "No space left on device")
         real_write_frame(folder, frame, depth_scale, suffix)
 
-    monkeypatch.setattr(capture_module, "_write_frame", failing_write_frame)
+    monkeypatch.setattr(capture_write_module, "_write_frame", failing_write_frame)
     with pytest.raises(ReaderError, match=r"cannot write capture folder .*No space left"):
         write_capture(tmp_path / "new", frames)
     assert _leftovers(tmp_path) == []
 
-    monkeypatch.setattr(capture_module, "_write_frame", real_write_frame)
+    monkeypatch.setattr(capture_write_module, "_write_frame", real_write_frame)
     write_capture(tmp_path / "old", frames[:1])
-    monkeypatch.setattr(capture_module, "_write_frame", failing_write_frame)
+    monkeypatch.setattr(capture_write_module, "_write_frame", failing_write_frame)
     calls.clear()
     with pytest.raises(ReaderError, match=r"No space left"):
         write_capture(tmp_path / "old", frames, overwrite=True)
