@@ -9,6 +9,7 @@ import numpy as np
 
 from bevgrasp_cli.camera import project_points
 from bevgrasp_cli.pipeline import ObjectResult
+from bevgrasp_cli.pose import ShapeKind
 from bevgrasp_cli.transforms import invert_transform, transform_points
 from bevgrasp_cli.types import Failure, Frame, Grasp
 
@@ -81,7 +82,7 @@ def bev_image(res: ObjectResult, *, scale: int = 6) -> np.ndarray | None:
     """The object's BEV grid as a picture, seen from above (plane +x right, +y up).
 
     Table (green), hole (blue), footprint (white), own points (red), the footprint contour
-    (yellow), its centroid and principal axis. None without a grid.
+    (yellow), its centroid and principal axis (none for round ones). None without a grid.
     """
     import cv2
 
@@ -115,7 +116,8 @@ def bev_image(res: ObjectResult, *, scale: int = 6) -> np.ndarray | None:
         c = tuple(int(v) for v in np.rint(centre))
         a0 = tuple(int(v) for v in np.rint(centre - axis))
         a1 = tuple(int(v) for v in np.rint(centre + axis))
-        cv2.line(img, a0, a1, (255, 0, 255), 1, cv2.LINE_AA)
+        if res.shape.kind is not ShapeKind.ROUND:  # a round footprint has no axis
+            cv2.line(img, a0, a1, (255, 0, 255), 1, cv2.LINE_AA)
         cv2.drawMarker(img, c, (0, 0, 255), cv2.MARKER_CROSS, 2 * scale, 2)
     # Rows grow along plane +y; flip so that +y points up, as seen from above.
     return np.ascontiguousarray(img[::-1])
