@@ -11,6 +11,7 @@ import typer
 from bevgrasp_cli import __version__
 from bevgrasp_cli.cli.detect import detect
 from bevgrasp_cli.cli.pose import pose
+from bevgrasp_cli.cli.simulate import simulate
 from bevgrasp_cli.cli.stages import bev, crop, segment
 
 app = typer.Typer(
@@ -28,6 +29,7 @@ app.command()(crop)
 app.command()(segment)
 app.command()(bev)
 app.command()(pose)
+app.command()(simulate)
 
 
 def _version(value: bool) -> None:
