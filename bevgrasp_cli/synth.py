@@ -314,7 +314,17 @@ def _discontinuities(z: np.ndarray, width_px: int) -> np.ndarray:
     return mask
 
 
-def _noisy_depth(z_exact: np.ndarray, noise: NoiseModel, rng: np.random.Generator) -> np.ndarray:
+def noisy_depth(z_exact: np.ndarray, noise: NoiseModel, rng: np.random.Generator) -> np.ndarray:
+    """Degrade exact depth like an RGB-D sensor (the steps of :class:`NoiseModel`, in order).
+
+    Args:
+        z_exact: (H, W) depth along the optical axis, metres, 0 = nothing hit.
+        noise: The sensor model.
+        rng: Draws the noise.
+
+    Returns:
+        (H, W) float depth in metres with 0 where there is no reading.
+    """
     valid = z_exact > 0
     z = z_exact.copy()
     if noise.sigma_at_1m_m > 0:
@@ -404,7 +414,7 @@ def render(
     depth = depth_exact
     if not noise.is_none:
         rng = np.random.default_rng(0) if rng is None else rng
-        depth = _noisy_depth(depth_exact, noise, rng)
+        depth = noisy_depth(depth_exact, noise, rng)
         if noise.color_noise > 0:
             color += noise.color_noise * rng.standard_normal(color.shape, dtype=np.float32)
     return RenderResult(

@@ -42,7 +42,7 @@ from bevgrasp_cli.synth import (
     RenderResult,
     Scene,
     SceneObject,
-    _noisy_depth,
+    noisy_depth,
     random_scene,
     scene_from_truth,
     truth_document,
@@ -732,7 +732,9 @@ class World:
         seg = np.asarray(segmentation, dtype=np.int64).reshape(H, W)
         lut = np.full(max([self.table_id, self.floor_id, *self.body_ids]) + 2, -1, dtype=np.int16)
         lut[np.asarray(self.body_ids, dtype=np.int64) + 1] = np.arange(len(self.body_ids))
-        instance = lut[np.clip(seg, -1, len(lut) - 2) + 1]
+        # Bodies added later (the arm) have larger ids than the table: they are not objects.
+        known = (seg >= -1) & (seg <= len(lut) - 2)
+        instance = np.where(known, lut[np.clip(seg, -1, len(lut) - 2) + 1], -1).astype(np.int16)
         zb = np.asarray(zbuffer, dtype=np.float64).reshape(H, W)
         hit = (seg >= 0) & (zb < 1.0)
         depth_exact = np.where(hit, depth_from_zbuffer(zb, near_m, far_m), 0.0)
@@ -740,7 +742,7 @@ class World:
         depth = depth_exact
         if not noise.is_none:
             rng = np.random.default_rng(0) if rng is None else rng
-            depth = _noisy_depth(depth_exact, noise, rng)
+            depth = noisy_depth(depth_exact, noise, rng)
             if noise.color_noise > 0:
                 noisy = color + noise.color_noise * rng.standard_normal(color.shape)
                 color = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
