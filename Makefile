@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test lint bench sample-data clean
+.PHONY: setup demo test lint bench eval sample-data clean
 
 setup: $(STAMP)
 
@@ -49,6 +49,9 @@ lint: setup
 
 bench: setup
 	$(PY) benchmarks/bench_pipeline.py
+
+eval: setup
+	$(PY) benchmarks/bench_sim.py --json out/sim.json
 
 sample-data: setup
 	$(PY) scripts/make_sample_data.py sample_data

@@ -10,6 +10,8 @@ import typer
 
 from bevgrasp_cli import __version__
 from bevgrasp_cli.cli.detect import detect
+from bevgrasp_cli.cli.evaluate import evaluate
+from bevgrasp_cli.cli.execute import execute
 from bevgrasp_cli.cli.pose import pose
 from bevgrasp_cli.cli.simulate import simulate
 from bevgrasp_cli.cli.stages import bev, crop, segment
@@ -30,6 +32,8 @@ app.command()(segment)
 app.command()(bev)
 app.command()(pose)
 app.command()(simulate)
+app.command(name="eval")(evaluate)
+app.command()(execute)
 
 
 def _version(value: bool) -> None:

@@ -1,0 +1,84 @@
+"""Closed-loop grasp trials in the pybullet world, per method (the simulated world's report).
+
+    make eval                                  # = .venv/bin/python benchmarks/bench_sim.py
+    .venv/bin/python benchmarks/bench_sim.py --single 100 --clutter 30 --json out/sim.json
+
+100 single-object trials and 30 clutter scenes (4 objects, some touching) with the camera
+tilted 40°, for each method; and single-object success at 100 %, 50 %, 20 % and 10 % of the
+depth points kept (the paper's Fig. 15). Detector: the geometric one. Each configuration is
+also runnable alone: `bevgrasp eval --sim N --objects K --method M --retention R --json F`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from bevgrasp_cli.detect import detect_geometric
+from bevgrasp_cli.pipeline import PipelineConfig
+from bevgrasp_cli.sim.trials import TrialConfig, run_trials
+from bevgrasp_cli.types import Method
+
+
+def run(trials: int, seed: int, objects: int, method: Method, retention: float = 1.0) -> dict:
+    cfg = TrialConfig(
+        trials=trials,
+        seed=seed,
+        objects=objects,
+        retention=retention,
+        pipeline=PipelineConfig(method=method),
+    )
+    t0 = time.perf_counter()
+    figures = run_trials(cfg, detect_geometric).summary(cfg)
+    figures["wall_s"] = time.perf_counter() - t0
+    return figures
+
+
+def pct(v: float | None) -> str:
+    return "   —  " if v is None else f"{100 * v:5.1f}%"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--single", type=int, default=100)
+    ap.add_argument("--clutter", type=int, default=30)
+    ap.add_argument("--objects", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    report: dict = {}
+    print(f"# Closed-loop trials, camera 40°, seed {args.seed}")
+    print(
+        f"{'setting':<24} {'method':>9} {'recog':>7} {'GSR':>7} {'overall':>7} "
+        f"{'cleared':>7} {'ms/grasp':>9} {'percep':>7}  failures"
+    )
+    settings = [("single", args.single, 1, 1.0), ("clutter", args.clutter, args.objects, 1.0)]
+    for name, n, k, ret in settings:
+        for method in Method:
+            f = run(n, args.seed, k, method, ret)
+            report[f"{name}_{method.value}"] = f
+            print(
+                f"{name + f' ×{n}':<24} {method.value:>9} {pct(f['recognition_rate'])} "
+                f"{pct(f['grasp_success_rate'])} {pct(f['overall_success_rate'])} "
+                f"{pct(f.get('cleared_rate'))} {f['ms_per_grasp'] or 0:9.0f} "
+                f"{f['perception_ms_per_grasp'] or 0:7.1f}  {f['failure_reasons']}"
+            )
+    for ret in (0.5, 0.2, 0.1):
+        f = run(args.single, args.seed, 1, Method.FUSED, ret)
+        report[f"single_fused_retention_{ret}"] = f
+        print(
+            f"{f'single ×{args.single} ret {ret:.0%}':<24} {'fused':>9} "
+            f"{pct(f['recognition_rate'])} {pct(f['grasp_success_rate'])} "
+            f"{pct(f['overall_success_rate'])} {pct(None)} {f['ms_per_grasp'] or 0:9.0f} "
+            f"{f['perception_ms_per_grasp'] or 0:7.1f}  {f['failure_reasons']}"
+        )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1))
+        print(f"figures written to {args.json}")
+
+
+if __name__ == "__main__":
+    main()
