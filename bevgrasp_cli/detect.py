@@ -114,7 +114,7 @@ def detect_geometric(
 
     Returns:
         Detections in image order (top to bottom, left to right) with class ``"object"`` and as
-        score the share of the object's pixels standing more than ``2·min_height_m`` clear of
+        score the share of the object's pixels standing more than ``1.5·min_height_m`` clear of
         the table; or a :class:`Failure` when there is no table in view.
     """
     import cv2
@@ -173,7 +173,7 @@ def detect_geometric(
     _, labels = cv2.connectedComponents(grid, connectivity=8)
     at = labels[cells[:, 1], cells[:, 0]]
     counts = np.bincount(at)
-    tall = np.bincount(at, weights=(height[vv, uu] > 2 * min_height_m).astype(np.float64))
+    tall = np.bincount(at, weights=(height[vv, uu] > 1.5 * min_height_m).astype(np.float64))
 
     found: list[tuple[int, int, int, int, float]] = []
     for k in np.flatnonzero(counts >= min_area_px):
