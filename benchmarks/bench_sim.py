@@ -56,6 +56,8 @@ def main() -> None:
     )
     settings = [("single", args.single, 1, 1.0), ("clutter", args.clutter, args.objects, 1.0)]
     for name, n, k, ret in settings:
+        if n == 0:
+            continue
         for method in Method:
             f = run(n, args.seed, k, method, ret)
             report[f"{name}_{method.value}"] = f

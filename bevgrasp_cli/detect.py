@@ -100,6 +100,9 @@ def detect_geometric(
 ) -> list[Detection] | Failure:
     """Detect objects standing on the table.
 
+    Sparse depth (a share s of the pixels with readings) is handled by bridging gaps of about
+    1/√s pixels when grouping, and by scaling the area and spacing figures to match.
+
     Args:
         frame: The RGB-D frame.
         min_height_m: Pixels at least this far above the table seed object pixels.
@@ -133,17 +136,22 @@ def detect_geometric(
     along = rays[..., 0] * n[0] + rays[..., 1] * n[1] + n[2]
     height = np.where(valid, frame.depth_m * along + np.float32(plane.d), np.float32(0.0))
     below_max = valid & (height < max_height_m)
-    seeds = cv2.morphologyEx(
-        (below_max & (height > min_height_m)).astype(np.uint8),
-        cv2.MORPH_OPEN,
-        np.ones((3, 3), np.uint8),
-    )
-    low = (below_max & (height > min_height_m / 3)).astype(np.uint8)
-    n_low, low_labels = cv2.connectedComponents(low, connectivity=8)
+    # Sparse depth (few readings kept) leaves gaps of about 1/√share pixels between readings:
+    # bridge them for connectivity, then keep only the pixels that have a reading.
+    share = max(float(valid.mean()), 1e-3)
+    gap = max(1, round(1.0 / np.sqrt(share)))
+    seeds = (below_max & (height > min_height_m)).astype(np.uint8)
+    if gap == 1:
+        seeds = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    low = below_max & (height > min_height_m / 3)
+    bridged = low.astype(np.uint8)
+    if gap > 1:
+        bridged = cv2.dilate(bridged, np.ones((2 * gap - 1, 2 * gap - 1), np.uint8))
+    n_low, low_labels = cv2.connectedComponents(bridged, connectivity=8)
     seeded = np.zeros(n_low, dtype=bool)
     seeded[low_labels[seeds > 0]] = True
     seeded[0] = False
-    above = seeded[low_labels]
+    above = seeded[low_labels] & low
     table = valid & (np.abs(height) < min_height_m / 2)
 
     vv, uu = np.nonzero(above)
@@ -159,7 +167,9 @@ def detect_geometric(
     ray_len = np.sqrt(rays[vv, uu, 0] ** 2 + rays[vv, uu, 1] ** 2 + 1.0)
     cos_inc = np.abs(along[vv, uu]) / ray_len
     f = 0.5 * (frame.intrinsics.fx + frame.intrinsics.fy)
-    spacing = float(np.median(frame.depth_m[vv, uu] * ray_len / (f * np.maximum(cos_inc, 0.1))))
+    spacing = gap * float(
+        np.median(frame.depth_m[vv, uu] * ray_len / (f * np.maximum(cos_inc, 0.1)))
+    )
     cell_m = max(resolution_m, 1.5 * spacing)
     lo = np.array([xy[:, 0].min(), xy[:, 1].min()])
     cells = np.floor((xy - lo) / cell_m).astype(np.int64)
@@ -176,7 +186,7 @@ def detect_geometric(
     tall = np.bincount(at, weights=(height[vv, uu] > 1.5 * min_height_m).astype(np.float64))
 
     found: list[tuple[int, int, int, int, float]] = []
-    for k in np.flatnonzero(counts >= min_area_px):
+    for k in np.flatnonzero(counts >= min_area_px * min(1.0, share * gap * gap)):
         if k == 0:
             continue
         sel = at == k
@@ -190,7 +200,7 @@ def detect_geometric(
         rx0, ry0, rx1, ry1 = widen_box((x0, y0, x1, y1), w, h, margin=0.15, min_margin_px=6)
         ring = np.ones((ry1 - ry0, rx1 - rx0), dtype=bool)
         ring[y0 - ry0 : y1 - ry0, x0 - rx0 : x1 - rx0] = False
-        free = ring & ~above[ry0:ry1, rx0:rx1]
+        free = ring & ~above[ry0:ry1, rx0:rx1] & valid[ry0:ry1, rx0:rx1]
         if free.sum() == 0 or table[ry0:ry1, rx0:rx1][free].mean() < min_table_ring:
             continue
         found.append((x0, y0, x1, y1, score))
