@@ -139,7 +139,7 @@ def detect_geometric(
     # Sparse depth (few readings kept) leaves gaps of about 1/√share pixels between readings:
     # bridge them for connectivity, then keep only the pixels that have a reading.
     share = max(float(valid.mean()), 1e-3)
-    gap = max(1, round(1.0 / np.sqrt(share)))
+    gap = 1 if share >= 0.8 else max(2, round(1.0 / np.sqrt(share)))
     seeds = (below_max & (height > min_height_m)).astype(np.uint8)
     if gap == 1:
         seeds = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))

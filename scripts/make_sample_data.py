@@ -1,4 +1,4 @@
-"""Regenerate ``sample_data/``: analytic ray-cast scenes with exact ground truth.
+"""Regenerate ``sample_data/``: scenes of the pybullet world with exact ground truth.
 
     python scripts/make_sample_data.py sample_data
 
@@ -10,8 +10,9 @@ centre (a capture folder has one ``extrinsics.json``):
 - ``sample_data/topdown/``, looking straight down: a single object and clutter of three;
 - ``sample_data/steep/``, tilted 50°: a tall bottle and clutter of three.
 
-RealSense-like depth noise and missing readings (``bevgrasp_cli.synth.NoiseModel`` defaults);
-colour as JPEG to keep the folder small.
+Objects settled under gravity (``bevgrasp_cli.sim.world``), RealSense-like depth noise and
+missing readings; colour as JPEG to keep the folder small. The truth records rebuild the
+scenes (``World.from_truth``).
 """
 
 from __future__ import annotations
@@ -23,44 +24,45 @@ from typing import Any
 import numpy as np
 
 from bevgrasp_cli.io.capture import write_capture
-from bevgrasp_cli.synth import ObjectKind, synth_frame
+from bevgrasp_cli.sim.simulate import camera_pose
+from bevgrasp_cli.sim.world import World, random_world_scene
+from bevgrasp_cli.synth import NoiseModel, ObjectKind, default_intrinsics
+from bevgrasp_cli.types import Frame
 
 SEED = 2026
-DISTANCE_M = 0.75
-TARGET_BASE = np.array([0.5, 0.0, 0.0])
 CAPTURES: dict[str, tuple[float, list[dict[str, Any]]]] = {
     ".": (
         40.0,
         [
-            {"n_objects": 1, "kinds": [ObjectKind.BOX]},
-            {"n_objects": 1, "kinds": [ObjectKind.BOTTLE]},
-            {"n_objects": 1, "kinds": [ObjectKind.BLOCK]},
-            {"n_objects": 4},
-            {"n_objects": 2, "touching": True},
+            {"n": 1, "kinds": [ObjectKind.BOX]},
+            {"n": 1, "kinds": [ObjectKind.BOTTLE]},
+            {"n": 1, "kinds": [ObjectKind.BLOCK]},
+            {"n": 4},
+            {"n": 2, "touching": True},
         ],
     ),
-    "topdown": (0.0, [{"n_objects": 1, "kinds": [ObjectKind.BOX]}, {"n_objects": 3}]),
-    "steep": (50.0, [{"n_objects": 1, "kinds": [ObjectKind.BOTTLE]}, {"n_objects": 3}]),
+    "topdown": (0.0, [{"n": 1, "kinds": [ObjectKind.BOX]}, {"n": 3}]),
+    "steep": (50.0, [{"n": 1, "kinds": [ObjectKind.BOTTLE]}, {"n": 3}]),
 }
 
 
 def main(out: Path) -> None:
     """Render the scenes and write the capture folders under ``out``."""
     rng = np.random.default_rng(SEED)
+    intrinsics = default_intrinsics()
     for sub, (tilt_deg, scenes) in CAPTURES.items():
+        T_base_camera = camera_pose(tilt_deg=tilt_deg)
         frames, truth = [], {}
         for i, spec in enumerate(scenes):
-            frame, doc = synth_frame(
-                rng,
-                tilt_deg=tilt_deg,
-                distance_m=DISTANCE_M,
-                azimuth_deg=180.0,
-                target_base=TARGET_BASE,
-                name=f"{i:06d}",
-                **spec,
+            scene = random_world_scene(
+                rng, spec["n"], touching=spec.get("touching", False), kinds=spec.get("kinds")
             )
-            frames.append(frame)
-            truth[frame.name] = doc["objects"]
+            with World.create(scene) as world:
+                r = world.render(intrinsics, T_base_camera, noise=NoiseModel(), rng=rng)
+                doc = world.truth_document(intrinsics, T_base_camera, r.instance)
+            name = f"{i:06d}"
+            frames.append(Frame(name, r.color, r.depth_m, intrinsics, T_base_camera))
+            truth[name] = doc["objects"]
         # The root first: writing it replaces the whole folder.
         write_capture(out / sub, frames, truth, overwrite=True, color_format="jpg")
 
