@@ -56,6 +56,8 @@ def test_eval_cli_prints_the_table_and_writes_the_json(tmp_path: Path) -> None:
     ):
         assert key in figures
     assert figures["trials"] == 2
+    failed = figures["grasps"] - round(figures["grasp_success_rate"] * figures["grasps"])
+    assert len(list((tmp_path / "d").glob("*_bev.png"))) == failed
 
 
 def test_eval_cli_refuses_unusable_options() -> None:

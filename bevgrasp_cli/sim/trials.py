@@ -226,17 +226,18 @@ def run_trials(
                 class_name = truth[match]["class"] if match is not None else "unmatched"
                 result = sim.execute(grasp.T_ref_grasp, grasp.width_m)
                 wall_ms = (time.perf_counter() - t0) * 1e3
-                stats.attempts.append(
-                    Attempt(
-                        i,
-                        class_name,
-                        result.success,
-                        result.refused,
-                        result.reason,
-                        perception_ms,
-                        wall_ms,
-                    )
+                attempt = Attempt(
+                    i,
+                    class_name,
+                    result.success,
+                    result.refused,
+                    result.reason,
+                    perception_ms,
+                    wall_ms,
                 )
+                stats.attempts.append(attempt)
+                if on_attempt is not None:
+                    on_attempt(frame, best, attempt)
                 if result.success and result.object_index is not None:
                     sim.remove_object(result.object_index)
                     stats.removed += 1
