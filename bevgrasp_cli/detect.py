@@ -140,11 +140,11 @@ def detect_geometric(
     # bridge them for connectivity, then keep only the pixels that have a reading.
     share = max(float(valid.mean()), 1e-3)
     gap = 1 if share >= 0.8 else max(2, round(1.0 / np.sqrt(share)))
-    seeds = (below_max & (height > min_height_m)).astype(np.uint8)
+    seeds: np.ndarray = (below_max & (height > min_height_m)).astype(np.uint8)
     if gap == 1:
         seeds = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     low = below_max & (height > min_height_m / 3)
-    bridged = low.astype(np.uint8)
+    bridged: np.ndarray = low.astype(np.uint8)
     if gap > 1:
         bridged = cv2.dilate(bridged, np.ones((2 * gap - 1, 2 * gap - 1), np.uint8))
     n_low, low_labels = cv2.connectedComponents(bridged, connectivity=8)

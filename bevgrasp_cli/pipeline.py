@@ -258,6 +258,19 @@ def grasp_object(
         )
     preferred = _preferred_closing_xy(frame, T_plane_camera, shape.centre_xy_m)
     closing = pose.closing_axis_xy(shape, preferred)
+    # Where a neighbour stands where a finger would go down, try the other free directions.
+    neighbours = xy[(height >= config.plane_threshold_m) & ~_in_cells(grid, bev.dilate(blob), xy)]
+    candidates = pose.alternative_closing_axes(shape, closing)
+    free = [
+        a
+        for a in candidates
+        if not pose.jaws_blocked(shape.centre_xy_m, a, width_m, neighbours, config.gripper)
+    ]
+    if not free:
+        return fail(
+            "no room for the jaws: a neighbour stands where a finger would go down", **partial
+        )
+    closing = free[0]
     T_camera_grasp = T_camera_plane @ pose.T_plane_grasp_from(shape.centre_xy_m, closing, z_grasp)
     frame_id = "camera"
     T_ref_grasp = T_camera_grasp
@@ -281,6 +294,16 @@ def grasp_object(
         timing_ms=timing,
     )
     return ObjectResult(detection, grasp, **partial)  # type: ignore[arg-type]
+
+
+def _in_cells(grid: bev.BevGrid, mask: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N,) bool: which plane-frame points fall in ``mask``'s cells (False outside the grid)."""
+    row, col = grid.cells_of(xy)
+    rows, cols = mask.shape
+    ok = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
+    out = np.zeros(len(xy), dtype=bool)
+    out[ok] = mask[row[ok], col[ok]]
+    return out
 
 
 def _preferred_closing_xy(

@@ -212,6 +212,60 @@ def closing_axis_xy(shape: FootprintShape, preferred_xy: np.ndarray) -> np.ndarr
     return axis if axis @ pref >= 0 else -axis
 
 
+def alternative_closing_axes(shape: FootprintShape, closing_xy: np.ndarray) -> list[np.ndarray]:
+    """The closing directions to try, best first: the chosen one, then those the shape allows.
+
+    A square may also be grasped across its other side; a round footprint from any side (every
+    45°); an elongated one only across its minor axis.
+    """
+    c, s_ = closing_xy
+    turn = [
+        np.array([c * np.cos(a) - s_ * np.sin(a), c * np.sin(a) + s_ * np.cos(a)])
+        for a in (np.pi / 2, np.pi / 4, -np.pi / 4)
+    ]
+    if shape.kind is ShapeKind.SQUARE:
+        return [closing_xy, turn[0]]
+    if shape.kind is ShapeKind.ROUND:
+        return [closing_xy, turn[0], turn[1], turn[2]]
+    return [closing_xy]
+
+
+def jaws_blocked(
+    centre_xy_m: np.ndarray,
+    closing_xy: np.ndarray,
+    width_m: float,
+    neighbours_xy_m: np.ndarray,
+    gripper: Gripper,
+    *,
+    pad_thickness_m: float = 0.015,
+    min_points: int = 3,
+) -> bool:
+    """Whether other objects' points stand where a finger would go down.
+
+    Each finger comes down at ``centre ± width/2`` along the closing direction, over a patch
+    ``pad_thickness_m`` deep and ``finger_width_m`` + 1 cm wide.
+
+    Args:
+        centre_xy_m: (2,) grasp centre in the plane frame, metres.
+        closing_xy: (2,) unit closing direction.
+        width_m: Jaw opening, metres.
+        neighbours_xy_m: (N, 2) plane-frame positions of other objects' points, metres.
+        gripper: The gripper (finger width).
+        pad_thickness_m: Depth of a finger's landing patch along the closing direction.
+        min_points: Points in a patch that make it blocked.
+    """
+    if len(neighbours_xy_m) == 0:
+        return False
+    d = neighbours_xy_m - centre_xy_m
+    along = np.abs(d @ closing_xy)
+    across = np.abs(d @ np.array([-closing_xy[1], closing_xy[0]]))
+    in_patch = (
+        np.abs(along - 0.5 * width_m - 0.5 * pad_thickness_m) <= 0.5 * pad_thickness_m + 0.003
+    ) & (across <= 0.5 * gripper.finger_width_m + 0.005)
+    # Both patches are counted together: ± along the axis are folded by the absolute value.
+    return int(np.count_nonzero(in_patch)) >= min_points
+
+
 def grasp_height_m(object_height_m: float, gripper: Gripper) -> float | Failure:
     """Height of the grasp centre above the table by the rule in this module's docstring."""
     overlap = min(_MIN_OVERLAP_M, 0.5 * object_height_m)

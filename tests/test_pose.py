@@ -253,3 +253,32 @@ def test_quantile_is_nearest_rank():
     assert quantile(values, 0.95) == 95.0
     assert quantile(values, 0.0) == 0.0 and quantile(values, 1.0) == 100.0
     assert quantile(np.array([3.0]), 0.5) == 3.0
+
+
+def test_jaws_blocked_by_a_neighbour_on_a_finger_patch():
+    from bevgrasp_cli.pose import jaws_blocked
+    from bevgrasp_cli.types import Gripper
+
+    centre, axis, width = np.zeros(2), np.array([1.0, 0.0]), 0.06
+    # A neighbour's points where the +x finger comes down (x = 0.03 … 0.045 m).
+    near = np.column_stack([np.full(5, 0.035), np.linspace(-0.005, 0.005, 5)])
+    assert jaws_blocked(centre, axis, width, near, Gripper())
+    # The same points seen along the other axis are clear of both fingers.
+    assert not jaws_blocked(centre, np.array([0.0, 1.0]), width, near, Gripper())
+    # Far beyond the finger, or nothing at all, blocks nothing.
+    assert not jaws_blocked(centre, axis, width, near + np.array([0.05, 0.0]), Gripper())
+    assert not jaws_blocked(centre, axis, width, np.zeros((0, 2)), Gripper())
+
+
+def test_alternative_closing_axes_follow_the_shape():
+    from bevgrasp_cli.pose import FootprintShape, ShapeKind, alternative_closing_axes
+
+    def shape(kind):
+        return FootprintShape(np.zeros(2), np.array([1.0, 0.0]), 0.05, 0.05, 0.0025, kind)
+
+    x = np.array([0.0, 1.0])
+    assert len(alternative_closing_axes(shape(ShapeKind.ELONGATED), x)) == 1
+    square = alternative_closing_axes(shape(ShapeKind.SQUARE), x)
+    assert len(square) == 2 and abs(square[0] @ square[1]) < 1e-12
+    round_ = alternative_closing_axes(shape(ShapeKind.ROUND), x)
+    assert len(round_) == 4 and all(abs(np.linalg.norm(a) - 1) < 1e-12 for a in round_)
