@@ -30,10 +30,11 @@ $(STAMP): pyproject.toml
 
 demo: setup
 	@mkdir -p out/demo
-	@# sample_data/ (camera tilted 40°), sample_data/topdown/ (0°) and sample_data/steep/ (50°)
-	$(BIN)/bevgrasp pose sample_data --diag out/demo/diag --out out/demo/grasps.jsonl
-	$(BIN)/bevgrasp pose sample_data/topdown --diag out/demo/topdown --out out/demo/topdown.jsonl
-	$(BIN)/bevgrasp pose sample_data/steep --diag out/demo/steep --out out/demo/steep.jsonl
+	@# sample_data/ (camera tilted 40°), sample_data/topdown/ (0°) and sample_data/steep/ (50°);
+	@# exit code 1 means some object got no grasp (its record says why): not a failure here.
+	$(BIN)/bevgrasp pose sample_data --diag out/demo/diag --out out/demo/grasps.jsonl || [ $$? -eq 1 ]
+	$(BIN)/bevgrasp pose sample_data/topdown --diag out/demo/topdown --out out/demo/topdown.jsonl || [ $$? -eq 1 ]
+	$(BIN)/bevgrasp pose sample_data/steep --diag out/demo/steep --out out/demo/steep.jsonl || [ $$? -eq 1 ]
 	@echo
 	@echo "grasps (JSON Lines, robot base frame): out/demo/grasps.jsonl, topdown.jsonl, steep.jsonl"
 	@echo "pictures: out/demo/diag/, out/demo/topdown/, out/demo/steep/"
