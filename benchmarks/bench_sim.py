@@ -67,7 +67,7 @@ def main() -> None:
                 f"{pct(f.get('cleared_rate'))} {f['ms_per_grasp'] or 0:9.0f} "
                 f"{f['perception_ms_per_grasp'] or 0:7.1f}  {f['failure_reasons']}"
             )
-    for ret in (0.5, 0.2, 0.1):
+    for ret in (0.5, 0.2, 0.1) if args.single else ():
         f = run(args.single, args.seed, 1, Method.FUSED, ret)
         report[f"single_fused_retention_{ret}"] = f
         print(
