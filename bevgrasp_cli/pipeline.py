@@ -259,7 +259,8 @@ def grasp_object(
     preferred = _preferred_closing_xy(frame, T_plane_camera, shape.centre_xy_m)
     closing = pose.closing_axis_xy(shape, preferred)
     # Where a neighbour stands where a finger would go down, try the other free directions.
-    neighbours = xy[(height >= config.plane_threshold_m) & ~_in_cells(grid, bev.dilate(blob), xy)]
+    raised = xy[height >= config.plane_threshold_m]
+    neighbours = raised[~_in_cells(grid, bev.dilate(blob), raised)]
     candidates = pose.alternative_closing_axes(shape, closing)
     free = [
         a
