@@ -133,6 +133,26 @@ class DetectionSource:
         return sorted(n for n in set(self.given) | set(self.upstream_errors) if n not in have)
 
 
+@contextmanager
+def progress_bar(label: str, total: int, *, quiet: bool = False) -> Iterator[Callable[[], None]]:
+    """A rich progress bar on stderr (only on a terminal); yields the function that advances it."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=quiet or not console.is_terminal,
+        transient=True,
+    ) as progress:
+        task = progress.add_task(label, total=total)
+        yield lambda: progress.advance(task)
+
+
 def run_frames(
     capture: Capture,
     names: tuple[str, ...],
@@ -150,24 +170,11 @@ def run_frames(
     Returns:
         The exit code: 0 when no record is an error record, else 1.
     """
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     from bevgrasp_cli.errors import BevgraspError
     from bevgrasp_cli.io.records import error_record
 
     status = EXIT_OK
-    console = Console(stderr=True)
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        disable=quiet or not console.is_terminal,
-        transient=True,
-    ) as progress:
-        task = progress.add_task(label, total=len(names))
+    with progress_bar(label, len(names), quiet=quiet) as advance:
         for name in names:
             try:
                 records = per_frame(capture.read(name))
@@ -183,7 +190,7 @@ def run_frames(
                     note(f"{where}: {rec['error']}")
                 writer.write(rec)
             writer.flush()
-            progress.advance(task)
+            advance()
     return status
 
 

@@ -59,9 +59,6 @@ def evaluate(
     c.check_choice(method, c.METHODS, "--method")
     c.check_choice(detector, c.DETECTORS, "--detector")
     with c.user_errors():
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
         from bevgrasp_cli.detect import detect_geometric
         from bevgrasp_cli.sim.trials import Attempt, TrialConfig, run_trials
 
@@ -94,20 +91,11 @@ def evaluate(
                 write_png(diag / f"{stem}_bev.png", bev)
 
         stats_holder: list[str] = []
-        console = Console(stderr=True)
-        with Progress(
-            TextColumn("[bold]trials"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            console=console,
-            disable=quiet or not console.is_terminal,
-            transient=True,
-        ) as progress:
-            task = progress.add_task("trials", total=sim)
+        with c.progress_bar("trials", sim, quiet=quiet) as advance:
             stats = run_trials(
                 config,
                 lambda frame: detect_geometric(frame, seed=seed),
-                on_trial=lambda _i: progress.advance(task),
+                on_trial=lambda _i: advance(),
                 on_attempt=picture,
             )
         figures = stats.summary(config)

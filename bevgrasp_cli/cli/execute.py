@@ -77,9 +77,6 @@ def execute(
     if not sim or robot is not None:
         c.die(NOT_BUILT)
     with c.user_errors():
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
         from bevgrasp_cli.io.records import RecordWriter
 
         records = _read_grasp_lines(grasps)
@@ -88,19 +85,10 @@ def execute(
         for rec in records:
             frames.setdefault(str(rec["frame"]), []).append(rec)
         status = c.EXIT_OK
-        console = Console(stderr=True)
         with (
             RecordWriter(out) as writer,
-            Progress(
-                TextColumn("[bold]execute"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                console=console,
-                disable=quiet or not console.is_terminal,
-                transient=True,
-            ) as progress,
+            c.progress_bar("execute", len(records), quiet=quiet) as advance,
         ):
-            task = progress.add_task("execute", total=len(records))
             for name, recs in frames.items():
                 for rec in _execute_frame(cap, name, recs):
                     if "error" in rec or not rec.get("success", False):
@@ -111,7 +99,7 @@ def execute(
                             where += f" object {rec['object']}"
                         c.note(f"{where}: {rec['error']}")
                     writer.write(rec)
-                    progress.advance(task)
+                    advance()
                 writer.flush()
     raise typer.Exit(status)
 
@@ -183,21 +171,11 @@ def read_grasp_records(lines: Iterable[str], *, source: str = "grasps") -> list[
 
 
 def _read_grasp_lines(path: str) -> list[dict[str, Any]]:
-    import sys
+    from bevgrasp_cli.io.records import read_records_path
 
-    if path == "-":
-        try:
-            return read_grasp_records(sys.stdin, source="stdin")
-        except UnicodeDecodeError as err:
-            raise ReaderError("stdin is not UTF-8 text of JSON lines") from err
-    p = Path(path)
-    try:
-        with p.open(encoding="utf-8") as f:
-            return read_grasp_records(f, source=str(p))
-    except OSError as err:
-        raise ReaderError(f"cannot read grasps {p}: {err.strerror}") from err
-    except UnicodeDecodeError as err:
-        raise ReaderError(f"{p} is not a text file of JSON lines") from err
+    return read_records_path(
+        path, lambda lines, source: read_grasp_records(lines, source=source), what="grasps"
+    )
 
 
 def _T_base_grasp(rec: Mapping[str, Any]) -> np.ndarray:

@@ -58,21 +58,9 @@ def simulate(
     if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
         c.die(f"{out} exists and is not empty; use --overwrite to replace it")
     with c.user_errors():
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
         from bevgrasp_cli.sim.simulate import simulate_captures
 
-        console = Console(stderr=True)
-        with Progress(
-            TextColumn("[bold]simulate"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            console=console,
-            disable=quiet or not console.is_terminal,
-            transient=True,
-        ) as progress:
-            task = progress.add_task("simulate", total=scenes)
+        with c.progress_bar("simulate", scenes, quiet=quiet) as advance:
             simulate_captures(
                 out,
                 scenes=scenes,
@@ -85,6 +73,6 @@ def simulate(
                 height=height,
                 touching=touching,
                 overwrite=overwrite,
-                on_scene=lambda _i: progress.advance(task),
+                on_scene=lambda _i: advance(),
             )
         c.note(f"{scenes} scenes written to {out}/")

@@ -12,10 +12,10 @@ import math
 import os
 import sys
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from bevgrasp_cli.transforms import quaternion_xyzw_from_matrix, rpy_from_matrix
 from bevgrasp_cli.types import Detection, Grasp
 
 _ROUND = 6
+T = TypeVar("T")
 
 
 def _r(x: float) -> float:
@@ -158,21 +159,37 @@ def read_detections(
     return dets, errors
 
 
-def read_detections_path(path: str) -> tuple[dict[str, list[Detection]], dict[str, str]]:
-    """:func:`read_detections` from a file path, or from stdin when ``path`` is ``-``."""
+def read_records_path(path: str, parse: Callable[[Iterable[str], str], T], *, what: str) -> T:
+    """Call ``parse(lines, source)`` on a file's lines, or on stdin when ``path`` is ``-``.
+
+    Args:
+        path: A file path, or ``-`` for standard input.
+        parse: The record parser, e.g. :func:`read_detections`.
+        what: What the records are, for error messages ("detections", "grasps").
+
+    Raises:
+        ReaderError: The file cannot be read or is not UTF-8 text (or ``parse`` raised it).
+    """
     if path == "-":
         try:
-            return read_detections(sys.stdin, source="stdin")
+            return parse(sys.stdin, "stdin")
         except UnicodeDecodeError as err:
             raise ReaderError("stdin is not UTF-8 text of JSON lines") from err
     p = Path(path)
     try:
         with p.open(encoding="utf-8") as f:
-            return read_detections(f, source=str(p))
+            return parse(f, str(p))
     except OSError as err:
-        raise ReaderError(f"cannot read detections {p}: {err.strerror}") from err
+        raise ReaderError(f"cannot read {what} {p}: {err.strerror}") from err
     except UnicodeDecodeError as err:
         raise ReaderError(f"{p} is not a text file of JSON lines") from err
+
+
+def read_detections_path(path: str) -> tuple[dict[str, list[Detection]], dict[str, str]]:
+    """:func:`read_detections` from a file path, or from stdin when ``path`` is ``-``."""
+    return read_records_path(
+        path, lambda lines, source: read_detections(lines, source=source), what="detections"
+    )
 
 
 class RecordWriter:
