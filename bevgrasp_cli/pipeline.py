@@ -259,17 +259,29 @@ def grasp_object(
     preferred = _preferred_closing_xy(frame, T_plane_camera, shape.centre_xy_m)
     closing = pose.closing_axis_xy(shape, preferred)
     # Where a neighbour stands where a finger would go down, try the other free directions.
-    raised = xy[height >= config.plane_threshold_m]
-    neighbours = raised[~_in_cells(grid, bev.dilate(blob), raised)]
+    is_raised = height >= config.plane_threshold_m
+    raised = xy[is_raised]
+    others = ~_in_cells(grid, bev.dilate(blob), raised)
+    neighbours, neighbours_h = raised[others], height[is_raised][others]
+    palm_h = z_grasp + config.gripper.finger_depth_m
     candidates = pose.alternative_closing_axes(shape, closing)
     free = [
         a
         for a in candidates
-        if not pose.jaws_blocked(shape.centre_xy_m, a, width_m, neighbours, config.gripper)
+        if not pose.jaws_blocked(
+            shape.centre_xy_m,
+            a,
+            width_m,
+            neighbours,
+            config.gripper,
+            neighbours_height_m=neighbours_h,
+            palm_height_m=palm_h,
+        )
     ]
     if not free:
         return fail(
-            "no room for the jaws: a neighbour stands where a finger would go down", **partial
+            "no room for the jaws: a neighbour stands where a finger or the palm would go down",
+            **partial,
         )
     closing = free[0]
     T_camera_grasp = T_camera_plane @ pose.T_plane_grasp_from(shape.centre_xy_m, closing, z_grasp)

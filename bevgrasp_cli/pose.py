@@ -237,13 +237,16 @@ def jaws_blocked(
     neighbours_xy_m: np.ndarray,
     gripper: Gripper,
     *,
+    neighbours_height_m: np.ndarray | None = None,
+    palm_height_m: float | None = None,
     pad_thickness_m: float = 0.015,
     min_points: int = 3,
 ) -> bool:
-    """Whether other objects' points stand where a finger would go down.
+    """Whether other objects' points stand where a finger, or the palm, would go down.
 
     Each finger comes down at ``centre ± width/2`` along the closing direction, over a patch
-    ``pad_thickness_m`` deep and ``finger_width_m`` + 1 cm wide.
+    ``pad_thickness_m`` deep and ``finger_width_m`` + 1 cm wide. With heights, points reaching
+    up to the palm (``palm_height_m`` above the table, less 5 mm) under its footprint block too.
 
     Args:
         centre_xy_m: (2,) grasp centre in the plane frame, metres.
@@ -253,6 +256,8 @@ def jaws_blocked(
         gripper: The gripper (finger width).
         pad_thickness_m: Depth of a finger's landing patch along the closing direction.
         min_points: Points in a patch that make it blocked.
+        neighbours_height_m: (N,) heights of those points above the table, metres.
+        palm_height_m: Height of the palm's underside above the table at the grasp, metres.
     """
     if len(neighbours_xy_m) == 0:
         return False
@@ -263,7 +268,16 @@ def jaws_blocked(
         np.abs(along - 0.5 * width_m - 0.5 * pad_thickness_m) <= 0.5 * pad_thickness_m + 0.003
     ) & (across <= 0.5 * gripper.finger_width_m + 0.005)
     # Both patches are counted together: ± along the axis are folded by the absolute value.
-    return int(np.count_nonzero(in_patch)) >= min_points
+    if int(np.count_nonzero(in_patch)) >= min_points:
+        return True
+    if neighbours_height_m is None or palm_height_m is None:
+        return False
+    under_palm = (
+        (along <= 0.5 * gripper.palm_length_m + 0.005)
+        & (across <= 0.5 * gripper.palm_width_m + 0.005)
+        & (neighbours_height_m >= palm_height_m - 0.005)
+    )
+    return int(np.count_nonzero(under_palm)) >= min_points
 
 
 def grasp_height_m(object_height_m: float, gripper: Gripper) -> float | Failure:

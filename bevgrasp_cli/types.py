@@ -145,12 +145,17 @@ class Gripper:
         finger_width_m: Width of a finger pad across the closing direction.
         clearance_m: Free space wanted on each side of the object when the jaws open, and
             between the palm and the object's top.
+        palm_length_m: Length of the palm along the closing direction (it may be wider than
+            the opening: neighbours taller than the palm's height must stay out from under it).
+        palm_width_m: Width of the palm across the closing direction.
     """
 
     max_opening_m: float = 0.12
     finger_depth_m: float = 0.06
     finger_width_m: float = 0.02
     clearance_m: float = 0.01
+    palm_length_m: float = 0.16
+    palm_width_m: float = 0.05
 
 
 @dataclass(frozen=True, eq=False)

@@ -282,3 +282,19 @@ def test_alternative_closing_axes_follow_the_shape():
     assert len(square) == 2 and abs(square[0] @ square[1]) < 1e-12
     round_ = alternative_closing_axes(shape(ShapeKind.ROUND), x)
     assert len(round_) == 4 and all(abs(np.linalg.norm(a) - 1) < 1e-12 for a in round_)
+
+
+def test_a_tall_neighbour_under_the_palm_blocks_a_short_one_does_not():
+    from bevgrasp_cli.pose import jaws_blocked
+    from bevgrasp_cli.types import Gripper
+
+    centre, axis, width = np.zeros(2), np.array([1.0, 0.0]), 0.05
+    # Points 6 cm out along the closing axis: beyond the finger patch, under the 16 cm palm.
+    pts = np.column_stack([np.full(5, 0.06), np.linspace(-0.01, 0.01, 5)])
+    tall, short = np.full(5, 0.12), np.full(5, 0.03)
+    g = Gripper()
+    assert jaws_blocked(centre, axis, width, pts, g, neighbours_height_m=tall, palm_height_m=0.09)
+    assert not jaws_blocked(
+        centre, axis, width, pts, g, neighbours_height_m=short, palm_height_m=0.09
+    )
+    assert not jaws_blocked(centre, axis, width, pts, g)  # no heights: fingers only
