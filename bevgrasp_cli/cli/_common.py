@@ -251,7 +251,7 @@ GripperOpt = Annotated[
     Path | None,
     typer.Option(
         "--gripper",
-        help="Gripper JSON (max_opening_m, finger_depth_m, finger_width_m, clearance_m); "
+        help="Gripper JSON (max_opening_m, finger_depth_m, finger_width_m, clearance_m, palm_length_m, palm_width_m); "
         "default: the simulated gripper.",
     ),
 ]
