@@ -251,8 +251,8 @@ GripperOpt = Annotated[
     Path | None,
     typer.Option(
         "--gripper",
-        help="Gripper JSON (max_opening_m, finger_depth_m, finger_width_m, clearance_m, palm_length_m, palm_width_m); "
-        "default: the simulated gripper.",
+        help="Gripper JSON (max_opening_m, finger_depth_m, finger_width_m, clearance_m, "
+        "palm_length_m, palm_width_m); default: the simulated gripper.",
     ),
 ]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the RANSAC sampling.")]
