@@ -5,7 +5,6 @@ The real-robot client (``--robot HOST:PORT``) comes later; until then ``--sim`` 
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -140,18 +139,10 @@ def read_grasp_records(lines: Iterable[str], *, source: str = "grasps") -> list[
     Raises:
         ReaderError: A line is not JSON, not an object, or a grasp record is malformed.
     """
+    from bevgrasp_cli.io.records import json_lines
+
     records: list[dict[str, Any]] = []
-    for i, line in enumerate(lines, start=1):
-        text = line.strip()
-        if not text:
-            continue
-        where = f"{source} line {i}"
-        try:
-            rec = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise ReaderError(f"{where} is not JSON: {err.msg}") from err
-        except RecursionError as err:
-            raise ReaderError(f"{where} is not JSON: nested too deeply") from err
+    for where, rec in json_lines(lines, source=source):
         if not isinstance(rec, dict):
             raise ReaderError(f"{where}: a record must be a JSON object")
         if "frame" not in rec:

@@ -12,7 +12,7 @@ import math
 import os
 import sys
 import tempfile
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, TypeVar
@@ -120,6 +120,25 @@ def _check_detection(rec: object, where: str) -> Detection:
     )
 
 
+def json_lines(lines: Iterable[str], *, source: str) -> Iterator[tuple[str, Any]]:
+    """Parse JSON Lines: yields ``(where, value)`` per non-blank line, ``where`` = "SOURCE line N".
+
+    Raises:
+        ReaderError: A line is not JSON (or is nested too deeply to parse).
+    """
+    for i, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text:
+            continue
+        where = f"{source} line {i}"
+        try:
+            yield where, json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ReaderError(f"{where} is not JSON: {err.msg}") from err
+        except RecursionError as err:
+            raise ReaderError(f"{where} is not JSON: nested too deeply") from err
+
+
 def read_detections(
     lines: Iterable[str], *, source: str = "detections"
 ) -> tuple[dict[str, list[Detection]], dict[str, str]]:
@@ -139,17 +158,7 @@ def read_detections(
     """
     dets: dict[str, list[Detection]] = {}
     errors: dict[str, str] = {}
-    for i, line in enumerate(lines, start=1):
-        text = line.strip()
-        if not text:
-            continue
-        where = f"{source} line {i}"
-        try:
-            rec = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise ReaderError(f"{where} is not JSON: {err.msg}") from err
-        except RecursionError as err:
-            raise ReaderError(f"{where} is not JSON: nested too deeply") from err
+    for where, rec in json_lines(lines, source=source):
         if isinstance(rec, Mapping) and "error" in rec:
             if "object" not in rec:
                 errors[str(rec.get("frame", "?"))] = str(rec["error"])
